@@ -1,0 +1,91 @@
+"""The ``sac-fmu`` command line: ``build``, ``run SCENARIO``, ``validate FMU``."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+from typing import Sequence
+
+#: Scenario names accepted by ``sac-fmu run``, mapped to their module in
+#: :mod:`scenarios`. Each module has a ``run(...)`` function.
+SCENARIOS = {
+    "open-loop": "scenarios.open_loop",
+}
+
+
+def _cmd_build(args: argparse.Namespace) -> int:
+    from fmu_src.build import build_all
+
+    paths = build_all(Path(args.out), n_max=args.n_max)
+    for p in paths:
+        print(f"built {p}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    if args.scenario not in SCENARIOS:
+        print(
+            f"unknown scenario {args.scenario!r}; expected one of: "
+            + ", ".join(sorted(SCENARIOS)),
+            file=sys.stderr,
+        )
+        return 2
+    module = importlib.import_module(SCENARIOS[args.scenario])
+    out = Path(args.results) / args.scenario
+    summary = module.run(dist=Path(args.dist), out=out, short=args.short)
+    print(f"results written to {out}/")
+    if summary:
+        print(summary)
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from fmu_src.validate import validate_fmu_file
+
+    report = validate_fmu_file(Path(args.fmu))
+    print(report.summary())
+    return 0 if report.ok else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``sac-fmu`` command.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` by default.
+
+    Returns
+    -------
+    int
+        Process exit status (0 on success).
+    """
+    parser = argparse.ArgumentParser(prog="sac-fmu", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p_build = sub.add_parser("build", help="build every FMU into dist/")
+    p_build.add_argument("--out", default="dist", help="output folder (default: dist)")
+    p_build.add_argument(
+        "--n-max", type=int, default=8,
+        help="capacity of the controller FMU: highest model order (default: 8)",
+    )
+    p_build.set_defaults(func=_cmd_build)
+
+    p_run = sub.add_parser("run", help="run a scenario, results under results/SCENARIO/")
+    p_run.add_argument("scenario", help="one of: " + ", ".join(sorted(SCENARIOS)))
+    p_run.add_argument("--dist", default="dist", help="folder of the built FMUs")
+    p_run.add_argument("--results", default="results", help="results folder")
+    p_run.add_argument("--short", action="store_true", help="a short variant (for tests)")
+    p_run.set_defaults(func=_cmd_run)
+
+    p_val = sub.add_parser("validate", help="check an FMU (fmpy validation, state, libcosim)")
+    p_val.add_argument("fmu", help="path to the .fmu file")
+    p_val.set_defaults(func=_cmd_validate)
+
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
