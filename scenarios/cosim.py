@@ -1,0 +1,266 @@
+"""A small fixed-step fmpy master for the scenarios.
+
+It co-simulates the FMUs of ``dist/`` through the FMI 2.0 API (fmpy's
+:class:`fmpy.fmi2.FMU2Slave`), with the exchange order of the contract: at
+each communication point ``t_k`` the master reads the plant's ``y(t_k)``,
+sets the controller's inputs ``y``, ``u_ref``, ``direction``, calls
+``doStep(t_k, h)`` on the controller, reads its ``u`` and applies it to the
+plant over ``[t_k, t_k + h]`` (one sample of computation delay, as
+libcosim's fixed-step algorithm does).
+
+The per-step calls go straight to the FMI functions with preallocated ctypes
+buffers: fmpy's convenience ``getReal``/``setReal`` allocate two ctypes arrays
+per call, which would dominate a 2.5 ms-sample closed loop.
+"""
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+
+__all__ = ["FmuInstance", "CosimError", "progress", "closed_loop", "open_loop"]
+
+
+class CosimError(RuntimeError):
+    """An FMI call returned an error status during a co-simulation."""
+
+
+class _Port:
+    """Preallocated ctypes buffers for one group of variables of one type."""
+
+    def __init__(self, fmu: FMU2Slave, kind: str, vrs: Sequence[int]):
+        n = len(vrs)
+        ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[kind]
+        self.n = n
+        self.vr = (fmi2ValueReference * n)(*vrs)
+        self.val = (ctype * n)()
+        self.get_fn = fmu._functions[f"fmi2Get{kind}"]
+        self.set_fn = fmu._functions[f"fmi2Set{kind}"]
+        self.comp = fmu.component
+
+    def get(self) -> list:
+        status = self.get_fn(self.comp, self.vr, self.n, self.val)
+        if status > 1:
+            raise CosimError(f"fmi2Get returned status {status}")
+        return self.val[:]
+
+    def set(self, values: Sequence) -> None:
+        for i, v in enumerate(values):
+            self.val[i] = v
+        status = self.set_fn(self.comp, self.vr, self.n, self.val)
+        if status > 1:
+            raise CosimError(f"fmi2Set returned status {status}")
+
+
+class FmuInstance:
+    """One instantiated co-simulation FMU, by variable names.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.fmu`` file.
+    name : str
+        Instance name.
+    parameters : mapping of str to float, int or bool, optional
+        Start values set before initialisation.
+    logging : bool
+        Turn FMU logging on (messages printed by fmpy's default logger).
+    """
+
+    def __init__(self, path: Path, name: str, parameters: Mapping[str, object] | None = None,
+                 logging: bool = False, start_time: float = 0.0):
+        self.path = Path(path)
+        self.md = read_model_description(str(self.path))
+        self.unzipdir = extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="sacfmu_"))
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self.unzipdir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
+        self.fmu.instantiate(loggingOn=logging)
+        self.fmu.setupExperiment(startTime=start_time)
+        self.set(parameters or {})
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        self._do_step = self.fmu._functions["fmi2DoStep"]
+        self.time = start_time
+
+    def _kind(self, name: str) -> str:
+        try:
+            return self.vars[name].type
+        except KeyError:
+            raise KeyError(f"{self.path.name} has no variable {name!r}") from None
+
+    def set(self, values: Mapping[str, object]) -> None:
+        """Set variables by name (any causality the FMU accepts now)."""
+        for name, value in values.items():
+            kind = self._kind(name)
+            vr = [self.vars[name].valueReference]
+            if kind == "Real":
+                self.fmu.setReal(vr, [float(value)])
+            elif kind == "Integer":
+                self.fmu.setInteger(vr, [int(value)])
+            elif kind == "Boolean":
+                self.fmu.setBoolean(vr, [bool(value)])
+            else:
+                raise TypeError(f"variable {name!r} has unsupported type {kind}")
+
+    def get(self, name: str):
+        """Read one variable by name."""
+        kind = self._kind(name)
+        vr = [self.vars[name].valueReference]
+        return {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger,
+                "Boolean": self.fmu.getBoolean}[kind](vr)[0]
+
+    def port(self, names: Sequence[str]) -> _Port:
+        """Fast accessor for a group of variables of one type."""
+        kinds = {self._kind(n) for n in names}
+        if len(kinds) != 1:
+            raise TypeError(f"a port needs variables of one type, got {sorted(kinds)}")
+        return _Port(self.fmu, kinds.pop(), [self.vars[n].valueReference for n in names])
+
+    def do_step(self, h: float) -> None:
+        status = self._do_step(self.fmu.component, self.time, h, 1)
+        if status > 1:
+            raise CosimError(f"{self.path.name}: doStep at t={self.time!r} returned status {status}")
+        self.time += h
+
+    def close(self) -> None:
+        try:
+            self.fmu.terminate()
+        finally:
+            self.fmu.freeInstance()
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+    def __enter__(self) -> "FmuInstance":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def progress(iterable: Iterable, total: int, label: str, enabled: bool = True,
+             stream=sys.stderr, width: int = 30) -> Iterable:
+    """A dependency-free text progress bar (updated about every 2%)."""
+    if not enabled or total <= 0:
+        yield from iterable
+        return
+    step = max(1, total // 50)
+    for i, item in enumerate(iterable):
+        if i % step == 0 or i == total - 1:
+            done = (i + 1) / total
+            bar = "#" * int(width * done)
+            stream.write(f"\r{label} [{bar:<{width}}] {100 * done:5.1f}%")
+            stream.flush()
+        yield item
+    stream.write("\n")
+    stream.flush()
+
+
+def open_loop(plant: FmuInstance, u: np.ndarray, h: float,
+              on_step: Callable[[int, FmuInstance], None] | None = None) -> dict:
+    """Drive a plant FMU with a command sequence.
+
+    Parameters
+    ----------
+    plant : FmuInstance
+        Plant FMU (inputs ``u``; outputs ``y``, ``velocity``, ``position``).
+    u : ndarray, shape (n,)
+        Command held over each interval ``[k h, (k+1) h]`` (V).
+    h : float
+        Communication step (s).
+    on_step : callable, optional
+        Called as ``on_step(k, plant)`` before step ``k`` (e.g. to move the arm).
+
+    Returns
+    -------
+    dict
+        ``t``, ``u``, ``y``, ``velocity``, ``position``: arrays of shape (n,);
+        outputs sampled at ``t_k``, before the step that applies ``u[k]``.
+    """
+    n = len(u)
+    out = plant.port(["y", "velocity", "position"])
+    inp = plant.port(["u"])
+    rec = np.empty((n, 3))
+    for k in range(n):
+        if on_step is not None:
+            on_step(k, plant)
+        rec[k] = out.get()
+        inp.set((u[k],))
+        plant.do_step(h)
+    return {"t": np.arange(n) * h, "u": np.asarray(u, float), "y": rec[:, 0],
+            "velocity": rec[:, 1], "position": rec[:, 2]}
+
+
+def closed_loop(plant: FmuInstance, controller: FmuInstance, u_ref: np.ndarray,
+                direction: np.ndarray, h: float, record: Sequence[str] = ("u_s", "u_c"),
+                label: str | None = None,
+                on_step: Callable[[int, FmuInstance, FmuInstance], None] | None = None) -> dict:
+    """Co-simulate controller and plant FMUs over a motion program.
+
+    Parameters
+    ----------
+    plant, controller : FmuInstance
+        Plant FMU and ``SupervisoryAdaptiveController`` FMU.
+    u_ref : ndarray, shape (n,)
+        Reference command of the motion program at each ``t_k`` (V).
+    direction : ndarray of int, shape (n,)
+        Direction of travel from the motion program (+1, -1, 0).
+    h : float
+        Communication step = the controller's ``sample_period`` (s).
+    record : sequence of str
+        Extra outputs of the controller (any type) to record each step.
+    label : str, optional
+        Show a progress bar with this label.
+    on_step : callable, optional
+        ``on_step(k, plant, controller)`` before step ``k``.
+
+    Returns
+    -------
+    dict
+        ``t``, ``u_ref``, ``direction``, ``y``, ``velocity``, ``position``,
+        ``u`` and each recorded name: arrays of shape (n,).
+    """
+    n = len(u_ref)
+    p_out = plant.port(["y", "velocity", "position"])
+    p_in = plant.port(["u"])
+    c_real_in = controller.port(["y", "u_ref"])
+    c_int_in = controller.port(["direction"])
+    c_u = controller.port(["u"])
+    groups: dict[str, list[str]] = {}
+    for name in record:
+        groups.setdefault(controller._kind(name), []).append(name)
+    ports = [(names, controller.port(names)) for names in groups.values()]
+    rec_p = np.empty((n, 3))
+    rec_u = np.empty(n)
+    rec_c = {name: np.empty(n) for name in record}
+    steps = progress(range(n), n, label, enabled=label is not None)
+    for k in steps:
+        if on_step is not None:
+            on_step(k, plant, controller)
+        yp = p_out.get()
+        rec_p[k] = yp
+        c_real_in.set((yp[0], u_ref[k]))
+        c_int_in.set((int(direction[k]),))
+        controller.do_step(h)
+        u = c_u.get()[0]
+        rec_u[k] = u
+        for names, port in ports:
+            for name, value in zip(names, port.get()):
+                rec_c[name][k] = value
+        p_in.set((u,))
+        plant.do_step(h)
+    result = {"t": np.arange(n) * h, "u_ref": np.asarray(u_ref, float),
+              "direction": np.asarray(direction, int), "y": rec_p[:, 0],
+              "velocity": rec_p[:, 1], "position": rec_p[:, 2], "u": rec_u}
+    result.update(rec_c)
+    return result
