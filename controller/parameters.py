@@ -1,0 +1,407 @@
+"""Validated, frozen parameters of the supervisory adaptive controller.
+
+One table, :data:`PARAMETER_SPECS`, is the single source of truth for every
+parameter: name, Python type, default, allowed range, unit and a one-line
+description.  The frozen dataclass :class:`ControllerParameters` is built on
+it and validates every value (and the cross-checks between values) at
+construction.  The FMU adapter reads :data:`PARAMETER_SPECS` to declare the
+FMI parameters (``fmi_type`` gives the FMI 2.0 type name).
+
+The contract's parameter names (``../shared/CONTRACT.md``) are fixed; the
+ones after them are the project's additions (control law, estimation window,
+transient-end test, ...).
+
+Presets
+-------
+``PRESETS["default"]``
+    The project's best documented set (see the controller's issue closing
+    note for the evidence).
+``PRESETS["paper"]``
+    The paper's section 3.3 values (N_p = 4, R = 0.05, lambda = 0.99,
+    N = 120, confidence 0.99, N_f = 3, N_1 = N_2 = 50, F_alpha = 2.73,
+    Delta = 0.1, a_s = 0.95), with the paper's single-move law (eq. 10) and
+    an absolute control weight.  Everything the paper does not specify keeps
+    the project default.
+
+Examples
+--------
+>>> p = ControllerParameters.preset("paper", cusum_h=2.0)
+>>> p.horizon, p.control_horizon
+(4, 1)
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+__all__ = [
+    "ParameterSpec",
+    "PARAMETER_SPECS",
+    "SPEC_BY_NAME",
+    "ControllerParameters",
+    "PRESETS",
+]
+
+_FMI_TYPES = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """Declaration of one controller parameter.
+
+    Attributes
+    ----------
+    name : str
+        Parameter name (FMI variable name).
+    type : type
+        ``float``, ``int`` or ``bool``.
+    default : float, int or bool
+        Project default.
+    min, max : float or None
+        Allowed range (None = unbounded on that side; ignored for bool).
+    min_inclusive, max_inclusive : bool
+        Whether the bounds themselves are allowed.
+    unit : str
+        Physical unit ("" = dimensionless, "sample" = number of samples).
+    description : str
+        One-line description.
+    """
+
+    name: str
+    type: type
+    default: Any
+    min: float | None
+    max: float | None
+    unit: str
+    description: str
+    min_inclusive: bool = True
+    max_inclusive: bool = True
+
+    @property
+    def fmi_type(self) -> str:
+        """FMI 2.0 type name (``Real``, ``Integer``, ``Boolean``)."""
+        return _FMI_TYPES[self.type]
+
+    def range_text(self) -> str:
+        """Allowed range in interval notation, e.g. ``(0, 1]``."""
+        if self.type is bool:
+            return "{True, False}"
+        lo = "-inf" if self.min is None else _fmt(self.min)
+        hi = "inf" if self.max is None else _fmt(self.max)
+        left = "[" if (self.min is not None and self.min_inclusive) else "("
+        right = "]" if (self.max is not None and self.max_inclusive) else ")"
+        if self.type is int:
+            return f"integers in {left}{lo}, {hi}{right}"
+        return f"{left}{lo}, {hi}{right}"
+
+    def check(self, value: Any) -> Any:
+        """Validate and normalise one value.
+
+        Returns
+        -------
+        value
+            The value converted to the declared type.
+
+        Raises
+        ------
+        TypeError
+            Wrong type (e.g. a float for an integer parameter).
+        ValueError
+            Out of range or not finite; the message names the parameter, the
+            value and the allowed range.
+        """
+        name = self.name
+        if self.type is bool:
+            if isinstance(value, bool):
+                return value
+            # numpy bools and 0/1 integers are accepted, nothing else
+            if type(value).__name__ == "bool_" or (
+                isinstance(value, int) and value in (0, 1)
+            ):
+                return bool(value)
+            raise TypeError(f"{name} must be a bool, got {value!r}")
+        if self.type is int:
+            if isinstance(value, bool):
+                raise TypeError(f"{name} must be an integer, got {value!r}")
+            if isinstance(value, int):
+                v = int(value)
+            elif isinstance(value, float) and value.is_integer():
+                v = int(value)
+            elif hasattr(value, "__index__"):
+                v = int(value.__index__())
+            else:
+                raise TypeError(f"{name} must be an integer, got {value!r}")
+        else:
+            if isinstance(value, bool):
+                raise TypeError(f"{name} must be a real number, got {value!r}")
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise TypeError(f"{name} must be a real number, got {value!r}") from None
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, in {self.range_text()}, got {value!r}")
+        ok = True
+        if self.min is not None:
+            ok &= v >= self.min if self.min_inclusive else v > self.min
+        if self.max is not None:
+            ok &= v <= self.max if self.max_inclusive else v < self.max
+        if not ok:
+            raise ValueError(f"{name} must be in {self.range_text()}, got {value!r}")
+        return v
+
+
+def _fmt(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else repr(float(x))
+
+
+# Maximum model order the controller supports (state-space dimension).
+N_MAX_LIMIT = 24
+
+_S = ParameterSpec
+#: Every controller parameter, in FMI declaration order.
+PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
+    # ---- contract names ---------------------------------------------------
+    _S("sample_period", float, 0.0025, 0.0, None, "s",
+       "controller sample period (one FMU communication step)", min_inclusive=False),
+    _S("n_max", int, 8, 1, N_MAX_LIMIT, "",
+       "highest order of the candidate model set ARX(n, n-1), eq. (2)"),
+    _S("n_init", int, 2, 1, N_MAX_LIMIT, "",
+       "initial model order"),
+    _S("forgetting", float, 0.99, 0.0, 1.0, "",
+       "forgetting factor lambda of the on-line DDS modelling", min_inclusive=False),
+    _S("order_window", int, 120, 3, 100000, "sample",
+       "receding window N of the order F-test (Table 1 steps 8-9)"),
+    _S("order_confidence", float, 0.99, 0.0, 1.0, "",
+       "confidence level of the order F-test", min_inclusive=False, max_inclusive=False),
+    _S("horizon", int, 4, 1, 200, "sample",
+       "prediction horizon N_p of the predictive law (eq. 9)"),
+    _S("control_weight", float, 0.05, 0.0, None, "",
+       "control weight R of eq. (9); relative to the model gain if relative_weight"),
+    _S("order_persistence", int, 3, 1, 100000, "sample",
+       "consecutive F-test indications N_f needed to accept an order change"),
+    _S("change_window_1", int, 50, 2, 100000, "sample",
+       "older window N_1 of the residual variance F-test (eqs. 12-13)"),
+    _S("change_window_2", int, 50, 2, 100000, "sample",
+       "newer window N_2 of the residual variance F-test (eqs. 12-13)"),
+    _S("change_f_alpha", float, 2.73, 0.0, None, "",
+       "threshold F_alpha of the variance ratio f = S_2^2/S_1^2", min_inclusive=False),
+    _S("cusum_delta", float, 0.1, 0.0, None, "V",
+       "monitored shift Delta of the residual mean (CUSUM, eq. 14, b = Delta/2)",
+       min_inclusive=False),
+    _S("cusum_h", float, 1.0, 0.0, None, "V",
+       "CUSUM decision interval h (alarm if S_H > h or S_L > h)", min_inclusive=False),
+    _S("smoothing", float, 0.95, 0.0, 1.0, "",
+       "trade-off coefficient a_s of the reference smoothing rule, eq. (15)",
+       min_inclusive=False),
+    _S("kalman_reset", float, 100.0, 0.0, None, "V^2",
+       "P_s: Kalman state covariance reset to P_s*I on an abrupt change", min_inclusive=False),
+    _S("info_init", float, 1e6, 0.0, None, "",
+       "rho: initial D(0) = rho*I of the DDS factorisation", min_inclusive=False),
+    _S("u_min", float, -10.0, None, None, "V", "lower saturation of the servo command u"),
+    _S("u_max", float, 10.0, None, None, "V", "upper saturation of the servo command u"),
+    _S("enable_control", bool, True, None, None, "",
+       "add the active control command u_c (False: u = u_s)"),
+    _S("supervise_order", bool, True, None, None, "",
+       "order-change rule (N_f); False: the F-test order is used at once"),
+    _S("supervise_mean", bool, True, None, None, "",
+       "remove the estimated measurement mean before modelling (eq. 11)"),
+    _S("supervise_identifiability", bool, True, None, None, "",
+       "freeze estimation when the data carry no information"),
+    _S("supervise_change", bool, True, None, None, "",
+       "abrupt-change detection (F-test, CUSUM, direction) and its reactions"),
+    _S("supervise_transient", bool, True, None, None, "",
+       "transient mode 0 (smoothed reference only) after changes and failed checks"),
+    # ---- project additions ------------------------------------------------
+    _S("control_horizon", int, 1, 1, 200, "sample",
+       "number of free future control moves (1 = paper's law eq. 10, >1 = GPC)"),
+    _S("relative_weight", bool, False, None, None, "",
+       "control_weight multiplies the model's energy sum g_i^2 (same meaning on every plant)"),
+    _S("increment_model", bool, True, None, None, "",
+       "identify y on input increments du(t) = u(t) - u(t-1) instead of u"),
+    _S("estimation_window", int, 0, 0, 1000000, "sample",
+       "estimate only this many samples after each move starts or stops (0 = always)"),
+    _S("direction_memory", bool, True, None, None, "",
+       "keep the model of each travel direction and restore it on a reversal"),
+    _S("noise_mean_forgetting", float, 1.0, 0.0, 1.0, "",
+       "1 = cumulative mean eq. (11); < 1 = exponentially weighted mean", min_inclusive=False),
+    _S("identifiability_threshold", float, 1e-10, 0.0, None, "V^2",
+       "estimation frozen while the windowed input/output energy is below this"),
+    _S("transient_min_samples", int, 40, 0, 1000000, "sample",
+       "minimum length of the transient mode after a change"),
+    _S("transient_max_samples", int, 400, 0, 1000000, "sample",
+       "transient mode ends at the latest after this many samples (0 = no limit)"),
+    _S("transient_error_ratio", float, 0.5, 0.0, None, "",
+       "transient ends when the windowed 2-step prediction error energy is below "
+       "this fraction of the output energy", min_inclusive=False),
+    _S("stability_margin", float, 0.995, 0.0, 1.0, "",
+       "largest allowed closed-loop pole modulus of model + law", min_inclusive=False),
+)
+
+SPEC_BY_NAME: dict[str, ParameterSpec] = {s.name: s for s in PARAMETER_SPECS}
+
+
+def _default(name: str) -> Any:
+    return SPEC_BY_NAME[name].default
+
+
+@dataclass(frozen=True)
+class ControllerParameters:
+    """All parameters of :class:`controller.sac.SupervisoryAdaptiveController`.
+
+    Every field is declared (type, default, range, unit, description) in
+    :data:`PARAMETER_SPECS`; values are validated and converted at
+    construction.  See that table for the meaning of each field.
+
+    Raises
+    ------
+    TypeError, ValueError
+        A value of the wrong type or out of its range, or inconsistent values
+        (e.g. ``n_init > n_max``); the message names the parameter(s), the
+        value(s) and what was expected.
+    """
+
+    sample_period: float = _default("sample_period")
+    n_max: int = _default("n_max")
+    n_init: int = _default("n_init")
+    forgetting: float = _default("forgetting")
+    order_window: int = _default("order_window")
+    order_confidence: float = _default("order_confidence")
+    horizon: int = _default("horizon")
+    control_weight: float = _default("control_weight")
+    order_persistence: int = _default("order_persistence")
+    change_window_1: int = _default("change_window_1")
+    change_window_2: int = _default("change_window_2")
+    change_f_alpha: float = _default("change_f_alpha")
+    cusum_delta: float = _default("cusum_delta")
+    cusum_h: float = _default("cusum_h")
+    smoothing: float = _default("smoothing")
+    kalman_reset: float = _default("kalman_reset")
+    info_init: float = _default("info_init")
+    u_min: float = _default("u_min")
+    u_max: float = _default("u_max")
+    enable_control: bool = _default("enable_control")
+    supervise_order: bool = _default("supervise_order")
+    supervise_mean: bool = _default("supervise_mean")
+    supervise_identifiability: bool = _default("supervise_identifiability")
+    supervise_change: bool = _default("supervise_change")
+    supervise_transient: bool = _default("supervise_transient")
+    control_horizon: int = _default("control_horizon")
+    relative_weight: bool = _default("relative_weight")
+    increment_model: bool = _default("increment_model")
+    estimation_window: int = _default("estimation_window")
+    direction_memory: bool = _default("direction_memory")
+    noise_mean_forgetting: float = _default("noise_mean_forgetting")
+    identifiability_threshold: float = _default("identifiability_threshold")
+    transient_min_samples: int = _default("transient_min_samples")
+    transient_max_samples: int = _default("transient_max_samples")
+    transient_error_ratio: float = _default("transient_error_ratio")
+    stability_margin: float = _default("stability_margin")
+
+    def __post_init__(self) -> None:
+        for spec in PARAMETER_SPECS:
+            value = spec.check(getattr(self, spec.name))
+            object.__setattr__(self, spec.name, value)
+        self._cross_check()
+
+    def _cross_check(self) -> None:
+        if self.n_init > self.n_max:
+            raise ValueError(
+                f"n_init must be <= n_max = {self.n_max}, got n_init = {self.n_init}")
+        # Table 1 step 9: F ~ F(2(j-i), m - 2j) with m = min(t-j, N) -> N;
+        # the highest order compared is j = n_max, so N - 2 n_max >= 1.
+        if self.order_window - 2 * self.n_max < 1:
+            raise ValueError(
+                f"order_window must be >= 2*n_max + 1 = {2 * self.n_max + 1} "
+                f"(F-test denominator degrees of freedom N - 2*n_max > 0), "
+                f"got order_window = {self.order_window}")
+        if not self.u_min < self.u_max:
+            raise ValueError(
+                f"u_min must be < u_max, got u_min = {self.u_min}, u_max = {self.u_max}")
+        if self.control_horizon > self.horizon:
+            raise ValueError(
+                f"control_horizon must be <= horizon = {self.horizon}, "
+                f"got control_horizon = {self.control_horizon}")
+        if (self.transient_max_samples != 0
+                and self.transient_max_samples < self.transient_min_samples):
+            raise ValueError(
+                f"transient_max_samples must be 0 or >= transient_min_samples = "
+                f"{self.transient_min_samples}, got {self.transient_max_samples}")
+        if self.control_weight == 0.0 and self.control_horizon > 1:
+            # The multi-move normal equations G^T G + R I are singular when
+            # the control horizon exceeds the rank of G and R = 0.
+            raise ValueError(
+                f"control_weight must be > 0 when control_horizon > 1, "
+                f"got control_weight = {self.control_weight}")
+
+    # ------------------------------------------------------------------
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "ControllerParameters":
+        """Parameters of a named preset, with optional overrides.
+
+        Parameters
+        ----------
+        name : str
+            A key of :data:`PRESETS` (``"default"``, ``"paper"``).
+        **overrides
+            Field values replacing the preset's.
+
+        Raises
+        ------
+        KeyError
+            Unknown preset name.
+        TypeError
+            Unknown parameter name in ``overrides``.
+        """
+        if name not in PRESETS:
+            raise KeyError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+        return dataclasses.replace(PRESETS[name], **overrides)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> "ControllerParameters":
+        """Build from a mapping, rejecting unknown names with a clear message."""
+        unknown = sorted(set(values) - set(SPEC_BY_NAME))
+        if unknown:
+            raise TypeError(f"unknown controller parameter(s) {unknown}; "
+                            f"known: {[s.name for s in PARAMETER_SPECS]}")
+        return cls(**dict(values))
+
+    def replace(self, **changes: Any) -> "ControllerParameters":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """All fields as a plain ``{name: value}`` dict (declaration order)."""
+        return {s.name: getattr(self, s.name) for s in PARAMETER_SPECS}
+
+
+assert [f.name for f in dataclasses.fields(ControllerParameters)] == [
+    s.name for s in PARAMETER_SPECS], "ControllerParameters and PARAMETER_SPECS disagree"
+
+
+#: The paper's section 3.3 values with its single-move law and absolute weight.
+_PAPER_VALUES: dict[str, Any] = dict(
+    sample_period=0.0025,   # 400 Hz
+    n_max=8,
+    n_init=2,
+    forgetting=0.99,
+    order_window=120,
+    order_confidence=0.99,
+    horizon=4,
+    control_weight=0.05,
+    order_persistence=3,
+    change_window_1=50,
+    change_window_2=50,
+    change_f_alpha=2.73,
+    cusum_delta=0.1,
+    smoothing=0.95,
+    control_horizon=1,       # eq. (10): one control move
+    relative_weight=False,   # R in eq. (9) is absolute
+)
+
+#: Named parameter sets.
+PRESETS: dict[str, ControllerParameters] = {
+    "default": ControllerParameters(),
+    "paper": ControllerParameters(**_PAPER_VALUES),
+}
