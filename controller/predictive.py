@@ -1,0 +1,588 @@
+"""Predictive-control building blocks (paper section 2.2): ARX state space, Kalman filter, control law.
+
+Conventions
+-----------
+ARX model (eq. 1), order ``n`` with one sample of delay::
+
+    y(t) = -sum_{i=1}^{n} a_i y(t-i) + sum_{i=0}^{n-1} b_i u(t-1-i) + v(t),   v ~ white, var s2
+
+Observer canonical form (eq. 7), built by :func:`arx_to_observer_ss`::
+
+    A = [[-a_1, 1, 0, ..., 0],
+         [-a_2, 0, 1, ..., 0],
+         ...
+         [-a_n, 0, 0, ..., 0]],   B = [b_0, ..., b_{n-1}]^T,   C = [1, 0, ..., 0]
+
+The ARX noise can be put on this (A, B, C) in two equivalent ways:
+
+* innovations form: ``x(t+1) = A x(t) + B u(t) + K_a v(t)``, ``y(t) = C x(t) + v(t)``,
+  ``K_a = -a``; here ``x_1(t) = y(t) - v(t)`` is the one-step predictor.
+* output form (used here): ``xi(t) = x(t) + e_1 v(t)``, which gives
+  ``xi(t+1) = A xi(t) + B u(t) + e_1 v(t+1)``, ``y(t) = C xi(t)`` exactly
+  (because ``A e_1 = -a = K_a``).  So ``Q = s2 e_1 e_1^T``, ``R = 0``, no cross
+  covariance, and ``xi_1(t) = y(t)``.
+
+Why the output form: the paper's predictor (8), ``Yhat(k+i|k) = C A^i Xhat(k) + ...``,
+propagates the *filtered* estimate ``Xhat(k) = X(k|k)`` with zero future noise.  In
+the innovations form the noise ``v(k)`` of the current sample also enters
+``x(k+1)`` (cross covariance ``S = s2 K_a``), so eq. (8) on ``x(k|k)`` would miss
+the term ``K_a e(k)`` - i.e. the controller would ignore the latest excitation of
+the vibration modes.  In the output form the future process noise ``e_1 v(k+i)``
+is independent of the data up to ``k``, eq. (8) is exactly the optimal
+predictor, and for an exact ARX model the filter is dead-beat: after ``n``
+samples ``P(k|k) = 0`` and ``x(k|k)`` is the exact state, which can also be
+rebuilt directly from the last ``n`` outputs and ``n-1`` inputs
+(:meth:`KalmanFilter.rebuild_from_history`).  The gain is then independent of
+``s2`` (with ``R = 0`` only the ratio of covariances matters), so ``noise_var``
+only scales ``P``.  An optional extra white sensor noise ``meas_var`` (``R``)
+can be added; it makes the filter a general (non dead-beat) Kalman filter.
+
+Timing of one sample ``k`` (what the supervisory controller does)::
+
+    kf.update(y[k])                   # x = x(k|k), P = P(k|k)
+    u_c = law.control(kf.x, u_s[k])   # eq. (10) / GPC on the filtered state
+    u = saturate(u_s[k] + u_c)
+    kf.predict(u)                     # x = x(k+1|k) with the input actually applied
+
+Control law cost (eq. 9 as used here)::
+
+    J = sum_{i=1}^{Np} yhat(k+i|k)^2 + R sum_{j=0}^{Nu-1} u_c(k+j)^2
+
+with total future input ``u(k+j) = u_s + u_c(k+j)``, ``u_s`` held at its current
+value over the horizon, ``u_c(k+j) = 0`` for ``j >= Nu``.  The paper's eq. (9)
+puts ``R U^2(k)`` inside the sum over ``i``, which would give ``Np*R`` in the
+denominator of (10); eq. (10) as printed has ``R``.  We follow eq. (10): ``R``
+weights each move once.  To reproduce the literal eq. (9), pass
+``weight = Np * R``.  The factor 1/2 and the expectation do not change the
+minimiser.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "arx_to_observer_ss",
+    "predict_outputs",
+    "two_step_prediction",
+    "prediction_matrices",
+    "KalmanFilter",
+    "PredictiveLaw",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+def _finite_vector(name: str, value: ArrayLike, length: int | None = None) -> FloatArray:
+    arr = np.array(value, dtype=float, copy=True)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
+    if length is not None and arr.shape[0] != length:
+        raise ValueError(f"{name} must have length {length}, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _finite_scalar(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite real number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
+def _check_ss(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    A = np.array(A, dtype=float, copy=True)
+    if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
+        raise ValueError(f"A must be a square (n, n) matrix with n >= 1, got shape {A.shape}")
+    n = A.shape[0]
+    B = _finite_vector("B", np.ravel(B), n)
+    C = _finite_vector("C", np.ravel(C), n)
+    if not np.all(np.isfinite(A)):
+        raise ValueError(f"A must be finite, got {A.tolist()}")
+    return A, B, C
+
+
+def arx_to_observer_ss(a: ArrayLike, b: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Observer canonical state space of an ARX(n, n-1) model (eq. 1 -> eq. 7).
+
+    Parameters
+    ----------
+    a : array_like, shape (n,)
+        AR coefficients ``a_1..a_n`` (eq. 1 sign convention: ``y(t) = -sum a_i y(t-i) + ...``).
+    b : array_like, shape (n,)
+        Input coefficients ``b_0..b_{n-1}`` of ``u(t-1-i)``.
+
+    Returns
+    -------
+    A : ndarray, shape (n, n)
+        First column ``-a``, ones on the superdiagonal.
+    B : ndarray, shape (n,)
+        ``b``.
+    C : ndarray, shape (n,)
+        ``[1, 0, ..., 0]``.
+    """
+    a = _finite_vector("a", a)
+    n = a.shape[0]
+    if n < 1:
+        raise ValueError("a must have length n >= 1, got 0")
+    b = _finite_vector("b", b, n)
+    A = np.zeros((n, n))
+    A[:, 0] = -a
+    A[: n - 1, 1:] = np.eye(n - 1)
+    C = np.zeros(n)
+    C[0] = 1.0
+    return A, b, C
+
+
+def predict_outputs(A: ArrayLike, B: ArrayLike, C: ArrayLike, x: ArrayLike, u_future: ArrayLike) -> FloatArray:
+    """Noise-free output predictions ``yhat(k+i|k)``, i = 1..Np (eq. 8 with given future inputs).
+
+    Parameters
+    ----------
+    A, B, C : array_like, shapes (n, n), (n,), (n,)
+        State-space model.
+    x : array_like, shape (n,)
+        State estimate ``x(k|k)``.
+    u_future : array_like, shape (Np,)
+        Inputs ``u(k), ..., u(k+Np-1)`` (V).
+
+    Returns
+    -------
+    yhat : ndarray, shape (Np,)
+        ``yhat[i-1] = C x(k+i|k)`` with ``x(k+j+1|k) = A x(k+j|k) + B u(k+j)``.
+    """
+    A, B, C = _check_ss(A, B, C)
+    xk = _finite_vector("x", x, A.shape[0])
+    u = _finite_vector("u_future", np.ravel(u_future))
+    out = np.empty(u.shape[0])
+    for j, uj in enumerate(u):
+        # (8) X(k+j+1|k) = A X(k+j|k) + B U(k+j)
+        xk = A @ xk + B * uj
+        out[j] = C @ xk
+    return out
+
+
+def two_step_prediction(A: ArrayLike, B: ArrayLike, C: ArrayLike, x_hat: ArrayLike, u_now: float,
+                        u_next: float) -> float:
+    """Two-step-ahead output prediction ``yhat(k+2|k)`` (the ``y_pred2`` output).
+
+    Parameters
+    ----------
+    A, B, C : array_like, shapes (n, n), (n,), (n,)
+        State-space model.
+    x_hat : array_like, shape (n,)
+        Filtered state ``x(k|k)``.
+    u_now, u_next : float
+        Inputs ``u(k)`` and ``u(k+1)`` (V).
+
+    Returns
+    -------
+    float
+        ``C A^2 x + C A B u_now + C B u_next``.
+    """
+    return float(predict_outputs(A, B, C, x_hat, [u_now, u_next])[1])
+
+
+def prediction_matrices(A: ArrayLike, B: ArrayLike, C: ArrayLike, horizon: int,
+                        control_horizon: int = 1) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Stacked prediction matrices of ``yhat = Phi x + Gamma u_s + G u_c``.
+
+    Parameters
+    ----------
+    A, B, C : array_like, shapes (n, n), (n,), (n,)
+        State-space model.
+    horizon : int
+        ``Np >= 1``.
+    control_horizon : int
+        ``Nu``, ``1 <= Nu <= Np``.
+
+    Returns
+    -------
+    Phi : ndarray, shape (Np, n)
+        Rows ``C A^i``, i = 1..Np.
+    Gamma : ndarray, shape (Np,)
+        ``sum_{m=1}^{i} g_m``: response to ``u_s`` held constant.
+    G : ndarray, shape (Np, Nu)
+        ``G[i-1, j] = g_{i-j}`` for ``i > j`` (0 otherwise), ``g_m = C A^(m-1) B``.
+    """
+    A, B, C = _check_ss(A, B, C)
+    Np, Nu = _check_horizons(horizon, control_horizon)
+    n = A.shape[0]
+    Phi = np.empty((Np, n))
+    g = np.empty(Np)
+    row = C.copy()  # C A^(i-1)
+    for i in range(Np):
+        g[i] = row @ B  # g_{i+1} = C A^i B
+        row = row @ A
+        Phi[i] = row  # C A^(i+1)
+    Gamma = np.cumsum(g)
+    G = np.zeros((Np, Nu))
+    for j in range(Nu):
+        G[j:, j] = g[: Np - j]
+    return Phi, Gamma, G
+
+
+def _check_horizons(horizon: Any, control_horizon: Any) -> tuple[int, int]:
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+    if (isinstance(control_horizon, bool) or not isinstance(control_horizon, (int, np.integer))
+            or not 1 <= control_horizon <= horizon):
+        raise ValueError(f"control_horizon must be an integer in [1, horizon={horizon}], got {control_horizon!r}")
+    return int(horizon), int(control_horizon)
+
+
+class KalmanFilter:
+    """Kalman filter for the ARX state-space model (output noise form, see module docstring).
+
+    Parameters
+    ----------
+    n : int
+        State dimension (model order), ``n >= 1``.
+    p_init : float
+        Initial covariance ``P = p_init * I`` (> 0).
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        State estimate: ``x(k|k)`` after :meth:`update`, ``x(k+1|k)`` after :meth:`predict`.
+    P : ndarray, shape (n, n)
+        Its error covariance (V^2).
+    innovation : float
+        Last innovation ``y(k) - C x(k|k-1)`` (V).
+    innovation_var : float
+        Its predicted variance ``C P(k|k-1) C^T + R`` (V^2).
+
+    Notes
+    -----
+    Model: ``x(k+1) = A x(k) + B u(k) + w(k)``, ``y(k) = C x(k) + r(k)``, with
+    ``Q = noise_var * e_1 e_1^T`` (the ARX equation error entering the output state)
+    and ``R = meas_var`` (default 0: the ARX model has no separate sensor noise).
+    """
+
+    def __init__(self, n: int, p_init: float = 1.0) -> None:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        p_init = _finite_scalar("p_init", p_init)
+        if p_init <= 0.0:
+            raise ValueError(f"p_init must be > 0, got {p_init}")
+        self._p_init = p_init
+        self._alloc(int(n))
+        self.A = np.zeros((self.n, self.n))
+        self.B = np.zeros(self.n)
+        self.C = np.zeros(self.n)
+        self.C[0] = 1.0
+        self.Q = np.zeros((self.n, self.n))
+        self.R = 0.0
+        self.noise_var = 0.0
+        self.meas_var = 0.0
+        self.has_model = False
+
+    def _alloc(self, n: int) -> None:
+        self.n = n
+        self.x = np.zeros(n)
+        self.P = self._p_init * np.eye(n)
+        self.innovation = 0.0
+        self.innovation_var = 0.0
+        self._tmp = np.empty((n, n))
+
+    def set_model(self, A: ArrayLike, B: ArrayLike, C: ArrayLike, noise_var: float = 1.0,
+                  meas_var: float = 0.0) -> None:
+        """Set the model (call when the identified model changes).
+
+        Parameters
+        ----------
+        A, B, C : array_like, shapes (n, n), (n,), (n,)
+            Model, usually from :func:`arx_to_observer_ss`.
+        noise_var : float
+            ARX equation-error variance ``s2`` (V^2, > 0): ``Q = s2 e_1 e_1^T``.
+        meas_var : float
+            Extra white sensor-noise variance ``R`` (V^2, >= 0).
+
+        Notes
+        -----
+        If ``n`` differs from the current dimension, the filter is re-dimensioned and
+        ``x = 0``, ``P = p_init I``; otherwise ``x`` and ``P`` are kept (their
+        coordinates change meaning with the coefficients, so after a model change
+        call :meth:`rebuild_from_history`).
+        """
+        A, B, C = _check_ss(A, B, C)
+        noise_var = _finite_scalar("noise_var", noise_var)
+        meas_var = _finite_scalar("meas_var", meas_var)
+        if noise_var <= 0.0:
+            raise ValueError(f"noise_var must be > 0, got {noise_var}")
+        if meas_var < 0.0:
+            raise ValueError(f"meas_var must be >= 0, got {meas_var}")
+        n = A.shape[0]
+        if n != self.n:
+            self._alloc(n)
+        self.A, self.B, self.C = A, B, C
+        self._AT = np.ascontiguousarray(A.T)
+        self.noise_var = noise_var
+        self.meas_var = meas_var
+        Q = np.zeros((n, n))
+        Q[0, 0] = noise_var
+        self.Q = Q
+        self.R = meas_var
+        self._c_is_e1 = bool(C[0] == 1.0 and not np.any(C[1:]))
+        self.has_model = True
+
+    def reset_covariance(self, p_s: float) -> None:
+        """``P = p_s * I`` (paper 3.2, on an abrupt change); ``p_s > 0``."""
+        p_s = _finite_scalar("p_s", p_s)
+        if p_s <= 0.0:
+            raise ValueError(f"p_s must be > 0, got {p_s}")
+        self.P = p_s * np.eye(self.n)
+
+    def _require_model(self) -> None:
+        if not self.has_model:
+            raise RuntimeError("KalmanFilter.set_model must be called before filtering")
+
+    def update(self, y: float) -> float:
+        """Measurement update with ``y(k)``: ``x(k|k-1) -> x(k|k)``.
+
+        Parameters
+        ----------
+        y : float
+            Measured output (V).
+
+        Returns
+        -------
+        float
+            The innovation ``y(k) - C x(k|k-1)`` (V).
+        """
+        self._require_model()
+        if not math.isfinite(y):
+            raise ValueError(f"y must be finite, got {y}")
+        y = float(y)
+        P = self.P
+        if self._c_is_e1:
+            pc = P[:, 0].copy()
+            e = y - float(self.x[0])
+            s = float(pc[0]) + self.R
+        else:
+            pc = P @ self.C
+            e = y - float(self.C @ self.x)
+            s = float(self.C @ pc) + self.R
+        self.innovation = e
+        self.innovation_var = s
+        if s <= 0.0:
+            return e  # nothing uncertain in the measured direction: no correction
+        k = pc / s
+        # x(k|k) = x(k|k-1) + K e,  P(k|k) = P - K (P C^T)^T
+        self.x = self.x + k * e
+        P = P - np.outer(k, pc)
+        self.P = 0.5 * (P + P.T)
+        return e
+
+    def predict(self, u: float) -> None:
+        """Time update with the applied input ``u(k)``: ``x(k|k) -> x(k+1|k)``.
+
+        Parameters
+        ----------
+        u : float
+            Input actually applied at sample ``k`` (V).
+        """
+        self._require_model()
+        if not math.isfinite(u):
+            raise ValueError(f"u must be finite, got {u}")
+        # (7) X(k+1) = A X(k) + B U(k);  P = A P A^T + Q
+        self.x = self.A @ self.x + self.B * float(u)
+        np.dot(self.A, self.P, out=self._tmp)
+        P = self._tmp @ self._AT
+        P[0, 0] += self.Q[0, 0]
+        self.P = P
+
+    def step(self, y: float, u_prev: float) -> float:
+        """Combined step: :meth:`predict` with ``u(k-1)``, then :meth:`update` with ``y(k)``."""
+        if not (math.isfinite(y) and math.isfinite(u_prev)):
+            raise ValueError(f"y and u_prev must be finite, got y={y}, u_prev={u_prev}")
+        self.predict(u_prev)
+        return self.update(y)
+
+    def rebuild_from_history(self, y_hist: ArrayLike, u_hist: ArrayLike, p_reset: float | None = None) -> None:
+        """Exact (dead-beat) state ``x(k|k)`` of the ARX model from past data.
+
+        Replaces :meth:`update` at sample ``k`` (follow it with :meth:`predict`).
+
+        Parameters
+        ----------
+        y_hist : array_like, shape (>= n,)
+            Outputs, oldest first, ending with ``y(k)``; the last ``n`` are used.
+        u_hist : array_like, shape (>= n-1,)
+            Applied inputs, oldest first, ending with ``u(k-1)``; the last ``n-1`` are used.
+        p_reset : float, optional
+            ``P = p_reset * I`` if given, else ``P = 0`` (exact state of an exact model).
+
+        Notes
+        -----
+        Only valid for the observer canonical form of :func:`arx_to_observer_ss`:
+        ``x_1(k) = y(k)`` and, for j = 2..n,
+        ``x_j(k) = sum_{i=j}^{n} (-a_i y(k+j-1-i) + b_{i-1} u(k+j-1-i))``.
+        """
+        self._require_model()
+        n = self.n
+        y = _finite_vector("y_hist", np.ravel(y_hist))
+        u = _finite_vector("u_hist", np.ravel(u_hist))
+        if y.shape[0] < n:
+            raise ValueError(f"y_hist must hold at least n={n} samples, got {y.shape[0]}")
+        if u.shape[0] < n - 1:
+            raise ValueError(f"u_hist must hold at least n-1={n - 1} samples, got {u.shape[0]}")
+        if p_reset is not None:
+            p_reset = _finite_scalar("p_reset", p_reset)
+            if p_reset < 0.0:
+                raise ValueError(f"p_reset must be >= 0, got {p_reset}")
+        a = -self.A[:, 0]
+        b = self.B
+        # yy[m] = y(k-m), uu[m] = u(k-m) (uu[0] unused)
+        yy = y[::-1][:n]
+        uu = np.concatenate(([0.0], u[::-1][: n - 1]))
+        x = np.empty(n)
+        x[0] = yy[0]
+        for j in range(2, n + 1):
+            acc = 0.0
+            for i in range(j, n + 1):
+                m = i + 1 - j  # sample k - m = k + j - 1 - i
+                acc += -a[i - 1] * yy[m] + b[i - 1] * uu[m]
+            x[j - 1] = acc
+        self.x = x
+        self.P = np.zeros((n, n)) if p_reset is None else p_reset * np.eye(n)
+
+    def get_state(self) -> dict[str, Any]:
+        """Complete state (copies), for a bit-exact :meth:`set_state`."""
+        return {
+            "n": self.n, "p_init": self._p_init, "x": self.x.copy(), "P": self.P.copy(),
+            "A": self.A.copy(), "B": self.B.copy(), "C": self.C.copy(),
+            "noise_var": self.noise_var, "meas_var": self.meas_var, "has_model": self.has_model,
+            "innovation": self.innovation, "innovation_var": self.innovation_var,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` (arrays copied)."""
+        n = int(state["n"])
+        x = np.array(state["x"], dtype=float, copy=True)
+        P = np.array(state["P"], dtype=float, copy=True)
+        if x.shape != (n,) or P.shape != (n, n):
+            raise ValueError(f"state x/P must have shapes ({n},), ({n}, {n}), got {x.shape}, {P.shape}")
+        self._p_init = float(state["p_init"])
+        self._alloc(n)
+        if state["has_model"]:
+            self.set_model(state["A"], state["B"], state["C"], state["noise_var"], state["meas_var"])
+        else:
+            self.has_model = False
+        self.x, self.P = x, P
+        self.innovation = float(state["innovation"])
+        self.innovation_var = float(state["innovation_var"])
+
+
+class PredictiveLaw:
+    """Receding-horizon predictive control law (eq. 9-10), gains precomputed.
+
+    Parameters
+    ----------
+    A, B, C : array_like, shapes (n, n), (n,), (n,)
+        Model (observer canonical form of the identified ARX model).
+    horizon : int
+        Prediction horizon ``Np`` (paper: 4).
+    weight : float
+        Control weight ``R >= 0`` (paper: 0.05), or its relative value, see ``relative_weight``.
+    control_horizon : int
+        ``Nu``: number of free moves ``u_c(k..k+Nu-1)``, later moves zero.
+        ``Nu = 1`` is the paper's single-move law (10); ``Nu > 1`` is unconstrained
+        GPC with the first move applied.
+    relative_weight : bool
+        If True, ``R = weight * sum_{i=1}^{Np} g_i^2`` (``g_i = C A^(i-1) B``), so the
+        same setting gives the same trade-off whatever the model's gain (the
+        identified gain scales with the sensor and servo units); with ``Nu = 1``
+        the law becomes ``u_c = -(g.f) / ((1 + weight) g.g)``.
+
+    Attributes
+    ----------
+    Kx : ndarray, shape (n,)
+        State gain.
+    ks : float
+        Gain on ``u_s``.
+    R_eff : float
+        The weight actually used.
+    g : ndarray, shape (Np,)
+        Markov parameters ``g_i``.
+
+    Notes
+    -----
+    ``yhat = Phi x + Gamma u_s + G u_c`` (:func:`prediction_matrices`); the minimiser
+    of ``|yhat|^2 + R |u_c|^2`` is ``u_c = -(G^T G + R I)^-1 G^T (Phi x + Gamma u_s)``;
+    for ``Nu = 1`` this is eq. (10) with the free response including ``u_s``:
+    ``u_c = -sum g_i f_i / (sum g_i^2 + R)``.  If the model has no input gain
+    (``G = 0``) the law is ``u_c = 0``.
+    """
+
+    def __init__(self, A: ArrayLike, B: ArrayLike, C: ArrayLike, horizon: int = 4, weight: float = 0.05,
+                 control_horizon: int = 1, relative_weight: bool = False) -> None:
+        A, B, C = _check_ss(A, B, C)
+        Np, Nu = _check_horizons(horizon, control_horizon)
+        weight = _finite_scalar("weight", weight)
+        if weight < 0.0:
+            raise ValueError(f"weight must be >= 0, got {weight}")
+        self.A, self.B, self.C = A, B, C
+        self.horizon, self.control_horizon = Np, Nu
+        self.weight, self.relative_weight = weight, bool(relative_weight)
+        Phi, Gamma, G = prediction_matrices(A, B, C, Np, Nu)
+        self.Phi, self.Gamma, self.G = Phi, Gamma, G
+        self.g = G[:, 0].copy()
+        gg = float(self.g @ self.g)
+        self.R_eff = weight * gg if relative_weight else weight
+        n = A.shape[0]
+        if not np.any(G):
+            self.Kx = np.zeros(n)
+            self.ks = 0.0
+        else:
+            M = G.T @ G + self.R_eff * np.eye(Nu)
+            if np.linalg.cond(M) > 1e14:
+                raise ValueError(f"weight must make G^T G + R I invertible, got R={self.R_eff} (singular)")
+            # (10) U(k) = -{sum g_i^T g_i + R}^-1 {sum g_i^T f_i}; first row for Nu > 1
+            first = np.linalg.solve(M, G.T)[0]
+            self.Kx = first @ Phi
+            self.ks = float(first @ Gamma)
+
+    def control(self, x_hat: ArrayLike, u_s: float) -> float:
+        """Control move ``u_c(k) = -(Kx @ x_hat + ks * u_s)`` (V).
+
+        Parameters
+        ----------
+        x_hat : array_like, shape (n,)
+            Filtered state ``x(k|k)``.
+        u_s : float
+            Current supervisory reference (eq. 15), held over the horizon (V).
+        """
+        u_c = -(float(self.Kx @ x_hat) + self.ks * u_s)
+        if not math.isfinite(u_c):
+            raise ValueError(f"x_hat and u_s must be finite, got x_hat={np.asarray(x_hat).tolist()}, u_s={u_s}")
+        return u_c
+
+    def control_sequence(self, x_hat: ArrayLike, u_s: float) -> FloatArray:
+        """All ``Nu`` optimal moves (for analysis; the law applies the first)."""
+        x = _finite_vector("x_hat", x_hat, self.A.shape[0])
+        u_s = _finite_scalar("u_s", u_s)
+        f = self.Phi @ x + self.Gamma * u_s
+        if not np.any(self.G):
+            return np.zeros(self.control_horizon)
+        M = self.G.T @ self.G + self.R_eff * np.eye(self.control_horizon)
+        return -np.linalg.solve(M, self.G.T @ f)
+
+    def closed_loop_poles(self) -> NDArray[np.complex128]:
+        """Eigenvalues of ``A - B Kx`` (model with the law as state feedback, ``u_s = 0``)."""
+        return np.linalg.eigvals(self.A - np.outer(self.B, self.Kx))
+
+    def is_stable(self, margin: float = 1.0) -> bool:
+        """True if all closed-loop poles satisfy ``|p| < margin`` (``margin > 0``)."""
+        margin = _finite_scalar("margin", margin)
+        if margin <= 0.0:
+            raise ValueError(f"margin must be > 0, got {margin}")
+        return bool(np.max(np.abs(self.closed_loop_poles())) < margin)
