@@ -1,0 +1,343 @@
+"""On-line model-order determination by windowed F-tests (paper Table 1 steps 7-9, section 2.3).
+
+Every sample the identifier delivers the loss increments of all candidate
+orders, ``d_k(t) = J_k(t) - lambda J_k(t-1)`` (Table 1 step 7, corrected: the
+increment is ``lambda f_2k^2 / alpha`` , roughly the squared prediction error
+of order k).  This module keeps their receding-window sums (step 8)::
+
+    R_k(t, N) = sum_{s = t-N+1..t} d_k(s)      (N = order_window)
+
+and tests whether a higher order j > i reduces the residual sum of squares
+significantly (step 9 as corrected in ``/work/shared/paper-notes.md``)::
+
+    F_ij = [(R_i - R_j) / (2 (j - i))] / [R_j / (m - 2 j)]  ~  F(2(j-i), m - 2j)
+
+with ``m`` the number of samples in the window (``min(t+1, N)``).  The paper's
+time shifts ``R_i(t-i, N)``, ``R_j(t-j, N)`` and ``m = min(t-j, N)`` come from
+its lagged lower orders; :class:`controller.identification.DDSIdentifier`
+fits every order at the current sample (``theta_time(k) = t``), so all R_k
+are taken at t.  The quantiles ``scipy.stats.f.ppf(confidence, 2(j-i), m-2j)``
+are computed once for every (j-i, m, j) at construction.
+
+Search (``order_test``), from the currently accepted order k:
+
+* upwards: while ``F(k, k+1)`` or (a new vibration mode adds a complex pole
+  pair, i.e. two orders) ``F(k, k+2)`` is significant, move to k+1 (preferred)
+  or k+2;
+* otherwise downwards: while ``F(k-2, k)`` or ``F(k-1, k)`` is *not*
+  significant, move to k-2 (preferred) or k-1.
+
+Supervision (section 2.3, N_f): a new order is accepted only after
+``order_persistence`` consecutive tests that all indicate a change in the same
+direction; the accepted order is then the most conservative one of those
+tests (the smallest for an increase, the largest for a decrease).  No test is
+made before ``min_samples`` samples are in the window (default: a full
+window), so the order stays at ``n_init`` until then.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+__all__ = ["OrderParameters", "OrderSelector"]
+
+
+def _is_int(x: Any) -> bool:
+    return not isinstance(x, bool) and isinstance(x, (int, np.integer))
+
+
+@dataclass(frozen=True)
+class OrderParameters:
+    """Validated parameters of :class:`OrderSelector`.
+
+    Parameters
+    ----------
+    n_max : int
+        Highest candidate order, >= 1.
+    n_init : int
+        Starting (accepted) order, 1..n_max.
+    order_window : int
+        Receding-window length N of the residual sums (samples), >= 1.
+    order_confidence : float
+        Confidence level of the F-tests, in (0, 1).
+    order_persistence : int
+        N_f: consecutive consistent tests needed to accept a change, >= 1.
+    min_samples : int or None
+        Samples in the window before any test is made, 1..order_window;
+        None means ``order_window`` (a full window).
+    """
+
+    n_max: int = 8
+    n_init: int = 2
+    order_window: int = 120
+    order_confidence: float = 0.99
+    order_persistence: int = 3
+    min_samples: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("n_max", "n_init", "order_window", "order_persistence"):
+            v = getattr(self, name)
+            if not _is_int(v):
+                raise TypeError(f"{name} must be an integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        if self.n_max < 1:
+            raise ValueError(f"n_max must be >= 1, got {self.n_max}")
+        if not 1 <= self.n_init <= self.n_max:
+            raise ValueError(f"n_init must be in 1..n_max={self.n_max}, got {self.n_init}")
+        if self.order_window < 1:
+            raise ValueError(f"order_window must be >= 1, got {self.order_window}")
+        if self.order_persistence < 1:
+            raise ValueError(f"order_persistence must be >= 1, got {self.order_persistence}")
+        c = float(self.order_confidence)
+        if not (math.isfinite(c) and 0.0 < c < 1.0):
+            raise ValueError(f"order_confidence must be in (0, 1), got {self.order_confidence!r}")
+        object.__setattr__(self, "order_confidence", c)
+        if self.min_samples is not None:
+            if not _is_int(self.min_samples):
+                raise TypeError(f"min_samples must be an integer or None, got {self.min_samples!r}")
+            if not 1 <= self.min_samples <= self.order_window:
+                raise ValueError(
+                    f"min_samples must be in 1..order_window={self.order_window}, got {self.min_samples}"
+                )
+            object.__setattr__(self, "min_samples", int(self.min_samples))
+
+
+class OrderSelector:
+    """Windowed F-test order determination with persistence supervision.
+
+    Parameters
+    ----------
+    params : OrderParameters, optional
+        Parameters; keyword arguments are used to build one if omitted.
+    **kwargs
+        Fields of :class:`OrderParameters`.
+
+    Notes
+    -----
+    Call :meth:`update` once per sample with the identifier's
+    ``loss_increments`` (shape (n_max,), V^2).
+    """
+
+    def __init__(self, params: OrderParameters | None = None, **kwargs: Any) -> None:
+        if params is None:
+            params = OrderParameters(**kwargs)
+        elif kwargs:
+            raise TypeError("give either params or keyword arguments, not both")
+        self.params = params
+        n, N = params.n_max, params.order_window
+        self._n, self._N = n, N
+        self._min_m = N if params.min_samples is None else params.min_samples
+        # quantile table q[d-1, m, j]: F(2d, m - 2j) at order_confidence, nan if df2 < 1
+        q = np.full((2, N + 1, n + 1), np.nan)
+        m = np.arange(N + 1)[:, None]
+        j = np.arange(n + 1)[None, :]
+        df2 = m - 2 * j
+        ok = (df2 >= 1) & (j >= 1)
+        for d in (1, 2):
+            vals = stats.f.ppf(params.order_confidence, 2 * d, np.where(ok, df2, 1))
+            q[d - 1] = np.where(ok, vals, np.nan)
+        self._q = q
+        self._buf = np.zeros((N, n))
+        self._R = np.zeros(n)
+        self._pos = 0
+        self._m = 0
+        self._order = params.n_init
+        self._order_test = params.n_init
+        self._streak_dir = 0
+        self._streak_count = 0
+        self._streak_target = params.n_init
+
+    # ------------------------------------------------------------------ tests
+    def f_statistic(self, i: int, j: int) -> float:
+        """F statistic of order i against order j > i on the current window.
+
+        Returns
+        -------
+        float
+            ``[(R_i - R_j) / (2(j-i))] / [R_j / (m - 2j)]``; nan if ``m - 2j < 1``.
+        """
+        if not (_is_int(i) and _is_int(j) and 1 <= i < j <= self._n):
+            raise ValueError(f"orders must satisfy 1 <= i < j <= {self._n}, got i={i!r}, j={j!r}")
+        return self._f(i, j)
+
+    def _f(self, i: int, j: int) -> float:
+        df2 = self._m - 2 * j
+        if df2 < 1:
+            return math.nan
+        Ri, Rj = self._R[i - 1], self._R[j - 1]
+        num = (Ri - Rj) / (2 * (j - i))
+        if Rj <= 0.0:
+            return math.inf if num > 0.0 else 0.0
+        # F_ij = [(R_i - R_j) / (2(j-i))] / [R_j / (m - 2j)]   (Table 1 step 9, corrected)
+        return num / (Rj / df2)
+
+    def _significant(self, i: int, j: int) -> bool | None:
+        """True/False if testable, None if ``m - 2j < 1``."""
+        f = self._f(i, j)
+        if math.isnan(f):
+            return None
+        return f > self._q[j - i - 1, self._m, j]
+
+    def _search(self, k: int) -> int:
+        n = self._n
+        start = k
+        while True:
+            if k + 1 <= n and self._significant(k, k + 1):
+                k += 1
+            elif k + 2 <= n and self._significant(k, k + 2):
+                k += 2
+            else:
+                break
+        if k != start:
+            return k
+        while True:
+            if k - 2 >= 1 and self._significant(k - 2, k) is False:
+                k -= 2
+            elif k - 1 >= 1 and self._significant(k - 1, k) is False:
+                k -= 1
+            else:
+                break
+        return k
+
+    # ----------------------------------------------------------------- update
+    def update(self, increments: Any) -> int:
+        """Add one sample's loss increments and return the accepted order.
+
+        Parameters
+        ----------
+        increments : array_like, shape (n_max,)
+            ``d_k(t)`` of orders 1..n_max (V^2).
+
+        Returns
+        -------
+        int
+            Accepted order after this sample.
+
+        Raises
+        ------
+        ValueError
+            Wrong shape or non-finite values (state unchanged).
+        """
+        d = np.asarray(increments, dtype=float)
+        if d.shape != (self._n,):
+            raise ValueError(f"increments must have shape ({self._n},), got {d.shape}")
+        if not np.all(np.isfinite(d)):
+            raise ValueError(f"increments must be finite, got {d!r}")
+        N = self._N
+        pos = self._pos
+        # R_k(t, N) = R_k(t) - R_k(t - N)  (Table 1 step 8): running window sum
+        self._R += d - self._buf[pos]
+        self._buf[pos] = d
+        pos += 1
+        if pos == N:
+            pos = 0
+            # re-sum exactly once per window so rounding cannot accumulate
+            self._R[:] = self._buf.sum(axis=0)
+        self._pos = pos
+        if self._m < N:
+            self._m += 1
+        if self._m < self._min_m:
+            self._order_test = self._order
+            return self._order
+        k = self._order
+        kt = self._search(k)
+        self._order_test = kt
+        if kt == k:
+            self._streak_dir = 0
+            self._streak_count = 0
+            self._streak_target = k
+            return k
+        direction = 1 if kt > k else -1
+        if direction == self._streak_dir:
+            self._streak_count += 1
+            self._streak_target = (
+                min(self._streak_target, kt) if direction > 0 else max(self._streak_target, kt)
+            )
+        else:
+            self._streak_dir = direction
+            self._streak_count = 1
+            self._streak_target = kt
+        if self._streak_count >= self.params.order_persistence:
+            self._order = self._streak_target
+            self._streak_dir = 0
+            self._streak_count = 0
+        return self._order
+
+    # ------------------------------------------------------------- accessors
+    @property
+    def order(self) -> int:
+        """Accepted order."""
+        return self._order
+
+    @property
+    def order_test(self) -> int:
+        """Order indicated by this sample's F-tests."""
+        return self._order_test
+
+    @property
+    def window_losses(self) -> NDArray[np.float64]:
+        """``R_k(t, N)``, k = 1..n_max, shape (n_max,) (V^2), a copy."""
+        return self._R.copy()
+
+    @property
+    def samples_in_window(self) -> int:
+        """m = min(t+1, N)."""
+        return self._m
+
+    def quantile(self, i: int, j: int) -> float:
+        """Cached ``f.ppf(confidence, 2(j-i), m-2j)`` for the current m (nan if untestable)."""
+        if not (_is_int(i) and _is_int(j) and 1 <= i < j <= self._n and j - i <= 2):
+            raise ValueError(f"need 1 <= i < j <= {self._n} and j - i <= 2, got i={i!r}, j={j!r}")
+        return float(self._q[j - i - 1, self._m, j])
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict[str, Any]:
+        """Complete state as a dict of copies."""
+        return {
+            "buf": self._buf.copy(),
+            "R": self._R.copy(),
+            "pos": self._pos,
+            "m": self._m,
+            "order": self._order,
+            "order_test": self._order_test,
+            "streak_dir": self._streak_dir,
+            "streak_count": self._streak_count,
+            "streak_target": self._streak_target,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` (bit-exact)."""
+        buf = np.asarray(state["buf"], dtype=float)
+        R = np.asarray(state["R"], dtype=float)
+        if buf.shape != self._buf.shape or R.shape != self._R.shape:
+            raise ValueError(
+                f"state arrays must have shapes {self._buf.shape} and {self._R.shape}, "
+                f"got {buf.shape} and {R.shape}"
+            )
+        for key, lo, hi in (
+            ("pos", 0, self._N - 1),
+            ("m", 0, self._N),
+            ("order", 1, self._n),
+            ("order_test", 1, self._n),
+            ("streak_target", 1, self._n),
+            ("streak_dir", -1, 1),
+            ("streak_count", 0, 10**18),
+        ):
+            v = int(state[key])
+            if not lo <= v <= hi:
+                raise ValueError(f"state[{key!r}] must be in {lo}..{hi}, got {v}")
+        self._buf[...] = buf
+        self._R[:] = R
+        self._pos = int(state["pos"])
+        self._m = int(state["m"])
+        self._order = int(state["order"])
+        self._order_test = int(state["order_test"])
+        self._streak_dir = int(state["streak_dir"])
+        self._streak_count = int(state["streak_count"])
+        self._streak_target = int(state["streak_target"])
