@@ -1,0 +1,29 @@
+"""CMM X-axis plant models (pure Python, no FMI).
+
+Public names: :class:`PlantParameters` (all physical parameters, documented),
+:data:`PRESETS` (arm extension of the preset FMUs), :class:`CMMPlant` (the
+simulated plant, exact zero-order-hold stepping), :data:`PlantOutputs`,
+:func:`linear_model` (continuous-time LTI model for design and references) and
+:func:`simulate` (open-loop runs).
+"""
+from .parameters import PRESETS, STANDARD_GRAVITY, PlantParameters
+from .cmm_plant import (
+    CMMPlant,
+    PlantOutputs,
+    continuous_matrices,
+    direction_coupling,
+    linear_model,
+    simulate,
+)
+
+__all__ = [
+    "PRESETS",
+    "STANDARD_GRAVITY",
+    "PlantParameters",
+    "CMMPlant",
+    "PlantOutputs",
+    "continuous_matrices",
+    "direction_coupling",
+    "linear_model",
+    "simulate",
+]

@@ -1,0 +1,257 @@
+"""Every physical parameter of the CMM X-axis plant, in one documented place.
+
+The plant (see :mod:`plant_models.cmm_plant`) is the X axis of a
+horizontal-arm coordinate-measuring machine (paper section 3): a velocity
+servo drives the X carriage; the carriage acceleration excites lightly damped
+modes of the horizontal arm and of the drive; an accelerometer at the probe
+end of the arm (1000 mV/g) is read through a 50 Hz anti-aliasing low-pass.
+
+Sources used in the field comments below:
+
+* **paper** -- ``/work/shared/paper.txt`` section 3 (400 Hz sampling, 50 Hz
+  low-pass, 1000 mV/g accelerometer, Fig. 3 and Fig. 4 peak frequencies,
+  velocity servo, no position loop in the experiment).
+* **notes** -- ``/work/shared/paper-notes.md`` "Plant facts" (cantilever
+  scaling ``L^-1.5`` .. ``L^-2``, B(1) ~ 0, 30.8 Hz is a drive effect).
+* **textbook** -- structural dynamics of beams (Blevins, *Formulas for
+  natural frequency and mode shape*): cantilever natural frequency
+  ``f ~ sqrt(EI / (m L^3))`` (tip mass dominant, ``L^-1.5``) to
+  ``f ~ sqrt(EI / (rho A L^4))`` (uniform beam, ``L^-2``); machine-tool and
+  CMM structures have modal damping ratios ``zeta ~ 0.01 .. 0.03``.
+* **judgement** -- values the paper does not give, chosen to be typical of
+  a moving-carriage CMM and to reproduce the paper's qualitative facts.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Dict, Tuple
+
+__all__ = ["PlantParameters", "PRESETS", "STANDARD_GRAVITY"]
+
+#: Standard gravity [m/s^2] (CGPM 1901), used for the 1000 mV/g sensitivity.
+STANDARD_GRAVITY: float = 9.80665
+
+#: ``arm_extension`` of the preset plant FMUs (CONTRACT.md: CMMPlant_retracted,
+#: CMMPlant_mid, CMMPlant_extended).
+PRESETS: Dict[str, float] = {"retracted": 0.0, "mid": 0.5, "extended": 1.0}
+
+
+def _finite(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _positive(name: str, value: float) -> None:
+    if not _finite(name, value) > 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+def _tuple_of(name: str, value, n: int) -> None:
+    if not isinstance(value, tuple):
+        raise ValueError(f"{name} must be a tuple of floats, got {value!r}")
+    if len(value) != n:
+        raise ValueError(
+            f"{name} must have {n} entries (one per arm mode), got {len(value)}: {value!r}"
+        )
+    for i, v in enumerate(value):
+        _finite(f"{name}[{i}]", v)
+
+
+@dataclass(frozen=True)
+class PlantParameters:
+    """Physical parameters of the CMM X-axis plant (frozen, validated).
+
+    All frequencies are in Hz, times in s, lengths in m, velocities in m/s.
+    Tuples ``arm_mode_*`` have one entry per arm mode (same order).
+
+    Parameters
+    ----------
+    arm_extension : float
+        Horizontal-arm extension ``e`` in [0, 1]; 0 = fully retracted,
+        1 = fully extended (paper Fig. 3: position (0,0,0) vs (0, Zmax)).
+        The plant can change it during a run (``CMMPlant.set_arm_extension``).
+    noise_std : float
+        Standard deviation [V] of the white measurement noise added to each
+        output sample (accelerometer, charge amplifier, floor vibration).
+        Default 2 mV = 2 mg rms (judgement: a 1000 mV/g ICP accelerometer has
+        a broadband floor well below 1 mg; the rest is ambient vibration).
+    sensor_bias : float
+        Constant offset [V] of the measured signal (amplifier/ADC offset;
+        the paper's eq. (11) estimates this mean). Default 10 mV (judgement).
+    seed : int
+        Seed of the noise generator (numpy PCG64); same seed, same run.
+    servo_gain : float
+        Velocity-servo gain K_v [m/s per V] from command to steady carriage
+        velocity. Default 0.05 m/s/V (judgement: 1 V -> 50 mm/s, a typical
+        CMM positioning speed; gives y peaks of a few 0.1 V for a 1 V step,
+        paper scale).
+    servo_frequency : float
+        Natural frequency [Hz] of the 2nd-order closed velocity loop
+        (tachometer feedback, paper Fig. 1). Default 12 Hz (judgement: a
+        d.c.-motor velocity loop driving a heavy carriage; high enough that
+        the command has authority at 20-35 Hz, which the paper's active
+        control needs).
+    servo_damping : float
+        Damping ratio of the velocity loop, default 0.7 (judgement: a
+        tuned PI velocity loop).
+    servo_delay : float
+        Transport delay [s] from command to servo (D/A, PWM amplifier,
+        current loop). Default 3 ms (judgement: "a few milliseconds"; not a
+        multiple of the 2.5 ms sample period, so the model handles
+        fractional delays exactly).
+    arm_length_retracted, arm_length_extended : float
+        Free overhang [m] of the horizontal arm beyond its bearing on the
+        column carriage at e = 0 and e = 1; the overhang is linear in e:
+        ``L(e) = L_r + e (L_e - L_r)``. Defaults 0.5 m and 1.3 m
+        (judgement: a horizontal-arm CMM with about 0.8 m of Y stroke).
+    arm_mode_frequencies_extended : tuple of float
+        Natural frequencies [Hz] of the arm modes at full extension.
+        (14.0, 21.2, 26.5, 34.2): 21.2, 26.5 and 34.2 Hz are the Fig. 3
+        peaks that vanish when the arm is retracted (paper). 14.0 Hz is the
+        first horizontal bending mode of the extended arm, the dominant
+        low mode (judgement: a 1.3 m box-section ram with the probe head at
+        its tip; it moves above the 50 Hz filter when retracted).
+    arm_mode_exponents : tuple of float
+        Exponents p_i of the length scaling ``f_i(e) = f_i,ext (L_e / L(e))^p_i``
+        (notes/textbook: 1.5 for the tip-mass dominated first bending mode,
+        2.0 for the higher modes where distributed mass dominates).
+    arm_mode_damping : tuple of float
+        Modal damping ratios (textbook: 0.01-0.03 for CMM structures; the
+        ringing lasts about 1 s at 20-30 Hz). Default (0.02, 0.015, 0.015, 0.015).
+    arm_mode_participation : tuple of float
+        Participation ``p_i = phi_i(probe) Gamma_i`` of each arm mode in the
+        X acceleration at the probe under carriage (base) acceleration;
+        ``sum p_i <= 1`` (for a cantilever the full set sums to 1; the rest
+        is the quasi-static part). Independent of the length for a given
+        mode shape (textbook: base-excited cantilever). Default
+        (0.35, 0.12, 0.10, 0.08) (judgement: the first mode dominates; the
+        Fig. 3 peaks are clearly visible).
+    drive_mode_frequency : float
+        Natural frequency [Hz] of the drive (belt / guide) mode, 30.8 Hz
+        (paper Fig. 4; notes: a drive effect, present in +X only).
+        Independent of the arm extension (it is in the X drive, not the arm).
+    drive_mode_damping : float
+        Damping ratio of the drive mode, default 0.02 (textbook range).
+    drive_mode_participation : float
+        Participation of the drive mode in the probe acceleration when it is
+        fully coupled (moving +X). Default 0.08 (judgement).
+    direction_velocity : float
+        Velocity scale v_d [m/s] of the smooth direction switch of the drive
+        coupling ``c(v) = (1 + tanh(v / v_d)) / 2`` (1 moving +X, 0 moving -X).
+        Default 1 mm/s (judgement: the pre-sliding / Stribeck velocity range
+        of guide friction, small compared with the 50 mm/s per V moves).
+    filter_cutoff : float
+        Cut-off [Hz] of the 2nd-order Butterworth anti-aliasing low-pass
+        (paper: 50 Hz).
+    accelerometer_sensitivity : float
+        Sensitivity [V/g] of accelerometer and amplifier (paper: PCB 308A2,
+        1000 mV/g), with g = 9.80665 m/s^2.
+    """
+
+    arm_extension: float = 1.0
+    noise_std: float = 0.002
+    sensor_bias: float = 0.01
+    seed: int = 0
+    servo_gain: float = 0.05
+    servo_frequency: float = 12.0
+    servo_damping: float = 0.7
+    servo_delay: float = 0.003
+    arm_length_retracted: float = 0.5
+    arm_length_extended: float = 1.3
+    arm_mode_frequencies_extended: Tuple[float, ...] = (14.0, 21.2, 26.5, 34.2)
+    arm_mode_exponents: Tuple[float, ...] = (1.5, 2.0, 2.0, 2.0)
+    arm_mode_damping: Tuple[float, ...] = (0.02, 0.015, 0.015, 0.015)
+    arm_mode_participation: Tuple[float, ...] = (0.35, 0.12, 0.10, 0.08)
+    drive_mode_frequency: float = 30.8
+    drive_mode_damping: float = 0.02
+    drive_mode_participation: float = 0.08
+    direction_velocity: float = 0.001
+    filter_cutoff: float = 50.0
+    accelerometer_sensitivity: float = 1.0
+
+    def __post_init__(self) -> None:
+        e = _finite("arm_extension", self.arm_extension)
+        if not 0.0 <= e <= 1.0:
+            raise ValueError(f"arm_extension must be in [0, 1], got {self.arm_extension!r}")
+        if _finite("noise_std", self.noise_std) < 0.0:
+            raise ValueError(f"noise_std must be >= 0, got {self.noise_std!r}")
+        _finite("sensor_bias", self.sensor_bias)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {self.seed!r}")
+        for name in ("servo_gain", "servo_frequency", "arm_length_retracted",
+                     "arm_length_extended", "drive_mode_frequency",
+                     "direction_velocity", "filter_cutoff",
+                     "accelerometer_sensitivity"):
+            _positive(name, getattr(self, name))
+        for name in ("servo_damping",):
+            if not _finite(name, getattr(self, name)) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if _finite("servo_delay", self.servo_delay) < 0.0:
+            raise ValueError(f"servo_delay must be >= 0 s, got {self.servo_delay!r}")
+        if not self.arm_length_retracted <= self.arm_length_extended:
+            raise ValueError(
+                "arm_length_retracted must be <= arm_length_extended, got "
+                f"{self.arm_length_retracted!r} > {self.arm_length_extended!r}"
+            )
+        n = len(self.arm_mode_frequencies_extended) if isinstance(
+            self.arm_mode_frequencies_extended, tuple) else -1
+        if n < 0:
+            raise ValueError(
+                "arm_mode_frequencies_extended must be a tuple of floats, got "
+                f"{self.arm_mode_frequencies_extended!r}"
+            )
+        for name in ("arm_mode_frequencies_extended", "arm_mode_exponents",
+                     "arm_mode_damping", "arm_mode_participation"):
+            _tuple_of(name, getattr(self, name), n)
+        for i, f in enumerate(self.arm_mode_frequencies_extended):
+            if not f > 0.0:
+                raise ValueError(f"arm_mode_frequencies_extended[{i}] must be > 0 Hz, got {f!r}")
+        for i, p in enumerate(self.arm_mode_exponents):
+            if not 0.0 <= p <= 3.0:
+                raise ValueError(f"arm_mode_exponents[{i}] must be in [0, 3], got {p!r}")
+        for i, z in enumerate(self.arm_mode_damping):
+            if not 0.0 < z < 1.0:
+                raise ValueError(f"arm_mode_damping[{i}] must be in (0, 1), got {z!r}")
+        for i, p in enumerate(self.arm_mode_participation):
+            if not p >= 0.0:
+                raise ValueError(f"arm_mode_participation[{i}] must be >= 0, got {p!r}")
+        if not 0.0 < self.drive_mode_damping < 1.0:
+            raise ValueError(f"drive_mode_damping must be in (0, 1), got {self.drive_mode_damping!r}")
+        if not self.drive_mode_participation >= 0.0:
+            raise ValueError(
+                f"drive_mode_participation must be >= 0, got {self.drive_mode_participation!r}"
+            )
+        total = sum(self.arm_mode_participation) + self.drive_mode_participation
+        if not total <= 1.0:
+            raise ValueError(
+                "arm_mode_participation and drive_mode_participation must sum to <= 1 "
+                f"(modal participation at the probe), got {total!r}"
+            )
+
+    # ------------------------------------------------------------------
+    def arm_length(self, extension: float | None = None) -> float:
+        """Free arm overhang ``L(e) = L_r + e (L_e - L_r)`` [m] (``e`` defaults to ``arm_extension``)."""
+        e = self.arm_extension if extension is None else _check_extension(extension)
+        return self.arm_length_retracted + e * (self.arm_length_extended - self.arm_length_retracted)
+
+    def arm_mode_frequencies(self, extension: float | None = None) -> Tuple[float, ...]:
+        """Arm mode frequencies [Hz] at extension ``e`` (default ``arm_extension``).
+
+        ``f_i(e) = f_i,ext (L_e / L(e))^p_i`` (cantilever scaling, notes).
+        """
+        ratio = self.arm_length_extended / self.arm_length(extension)
+        return tuple(f * ratio ** p for f, p in
+                     zip(self.arm_mode_frequencies_extended, self.arm_mode_exponents))
+
+
+def _check_extension(e: float) -> float:
+    v = _finite("arm_extension", e)
+    if not 0.0 <= v <= 1.0:
+        raise ValueError(f"arm_extension must be in [0, 1], got {e!r}")
+    return v
