@@ -67,7 +67,9 @@ class VarianceChangeDetector:
         when the older window is exactly constant (e.g. zero residuals at start-up).
     recompute_every : int, optional
         Recompute the window sums exactly (``math.fsum``) every this many samples to
-        stop round-off drift of the running sums; default ``n1 + n2 + 2``.
+        stop round-off drift of the running sums; default ``n1 + n2 + 2``.  The sums
+        are taken about a shift (the mean of both windows at the last recomputation),
+        so a residual offset does not cancel the variances.
 
     Notes
     -----
@@ -106,6 +108,7 @@ class VarianceChangeDetector:
         self._pos = 0
         self._count = 0
         self._s1 = self._q1 = self._s2 = self._q2 = 0.0
+        self._c = 0.0
         self._since = 0
         self.statistic = 0.0
         self.var1 = 0.0
@@ -120,6 +123,9 @@ class VarianceChangeDetector:
     def _recompute(self) -> None:
         L, m1 = self._len, self.n1 + 1
         w = [self._buf[(self._pos + i) % L] for i in range(L)]   # oldest first
+        # sums are kept about a shift c (the current mean) against cancellation
+        self._c = c = math.fsum(w) / L
+        w = [v - c for v in w]
         w1, w2 = w[:m1], w[m1:]
         self._s1 = math.fsum(w1)
         self._q1 = math.fsum(v * v for v in w1)
@@ -148,14 +154,16 @@ class VarianceChangeDetector:
             self._recompute()
         else:
             pos = self._pos
-            old = self._buf[pos]                                  # leaves window 1
-            mid = self._buf[(pos + self.n1 + 1) % L]              # window 2 -> window 1
+            c = self._c
+            old = self._buf[pos] - c                              # leaves window 1
+            mid = self._buf[(pos + self.n1 + 1) % L] - c          # window 2 -> window 1
             self._buf[pos] = e
             self._pos = (pos + 1) % L
+            d = e - c
             self._s1 += mid - old
             self._q1 += mid * mid - old * old
-            self._s2 += e - mid
-            self._q2 += e * e - mid * mid
+            self._s2 += d - mid
+            self._q2 += d * d - mid * mid
             self._since += 1
             if self._since >= self.recompute_every:
                 self._recompute()
@@ -174,7 +182,7 @@ class VarianceChangeDetector:
         return {"n1": self.n1, "n2": self.n2, "f_alpha": self.f_alpha, "var_floor": self.var_floor,
                 "recompute_every": self.recompute_every, "buf": list(self._buf), "pos": self._pos,
                 "count": self._count, "s1": self._s1, "q1": self._q1, "s2": self._s2, "q2": self._q2,
-                "since": self._since, "statistic": self.statistic, "var1": self.var1, "var2": self.var2,
+                "since": self._since, "c": self._c, "statistic": self.statistic, "var1": self.var1, "var2": self.var2,
                 "alarm": self.alarm}
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -187,6 +195,7 @@ class VarianceChangeDetector:
         self._pos, self._count, self._since = int(state["pos"]), int(state["count"]), int(state["since"])
         self._s1, self._q1 = float(state["s1"]), float(state["q1"])
         self._s2, self._q2 = float(state["s2"]), float(state["q2"])
+        self._c = float(state["c"])
         self.statistic, self.var1, self.var2 = float(state["statistic"]), float(state["var1"]), float(state["var2"])
         self.alarm = bool(state["alarm"])
 
@@ -220,7 +229,10 @@ def cusum_arl(h: float, delta: float, shift: float = 0.0) -> float:
     hp = h + 1.166
     if abs(d) < 1e-12:
         return hp * hp
-    return (math.exp(-2.0 * d * hp) + 2.0 * d * hp - 1.0) / (2.0 * d * d)
+    x = -2.0 * d * hp
+    if x > 700.0:
+        return math.inf
+    return (math.exp(x) - x - 1.0) / (2.0 * d * d)
 
 
 def cusum_threshold(arl0: float, delta: float) -> float:
@@ -229,7 +241,10 @@ def cusum_threshold(arl0: float, delta: float) -> float:
         raise ValueError(f"arl0 must be > 1, got {arl0}")
     if not delta > 0.0:
         raise ValueError(f"delta must be > 0, got {delta}")
-    return brentq(lambda h: cusum_arl(h, delta) - arl0, 0.0, 1e6)
+    hi = 1.0
+    while cusum_arl(hi, delta) < arl0:
+        hi *= 2.0
+    return brentq(lambda h: cusum_arl(h, delta) - arl0, 0.0, hi, xtol=1e-12)
 
 
 #: Default CUSUM threshold for ``Delta = 0.1`` on a standardised residual: one-sided
