@@ -1,0 +1,773 @@
+"""Generic base of the thin pythonfmu 0.7.0 adapters of sac-fmu.
+
+An FMU is described once by an :class:`FmuSpec`: its variable table
+(:class:`VarSpec` rows) and options. :class:`ThinSlave` registers the FMI
+variables from that table, writes a complete ``modelDescription.xml`` from it
+(:meth:`ThinSlave.to_xml`), keeps the values of all variables in one dict keyed
+by FMI name, and leaves to a subclass only the model calls
+(``_build_model``, ``_model_outputs``, ``_model_step``, ``_apply_tunable``).
+
+It also works around the faults of pythonfmu 0.7.0's C++ wrapper (see
+``/work/shared/pythonfmu-notes.md``):
+
+- A Python exception in any FMI call becomes ``fmi2Fatal`` and the wrapper then
+  releases the instance's Python objects while still using them. Every entry
+  point the wrapper calls therefore catches everything, logs it with status
+  ``fmi2Error`` and returns normally. The wrapper maps only one return value to
+  a status: ``do_step`` returning ``False`` gives ``fmi2Discard``; all other
+  calls return ``fmi2OK`` unless they raise. So an error in a setter, in
+  ``setFMUstate`` (bytes that are not a state of this FMU) or in the
+  initialization is latched and the next ``doStep`` is refused (``False`` ->
+  ``fmi2Discard``, with a log line naming the error); the variable, parameter
+  or state is left unchanged.
+- Each ``fmi2Instantiate`` does one ``Py_DECREF`` of the slave module's
+  globals dict, which it only borrowed: :func:`keep_module_globals` adds
+  exactly one matching owner-less reference per instantiation.
+- The state passed to the wrapper is immutable ``bytes`` produced by
+  :mod:`fmu_src.state_codec` (no aliasing; deterministic; validated on reading).
+
+This module is copied into every FMU under a unique module name (with the
+import of the codec rewritten accordingly), see :mod:`fmu_src.build`.
+"""
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import importlib
+import json
+import math
+import sys
+import traceback
+import uuid
+from dataclasses import dataclass
+from html import escape
+from pathlib import Path
+from typing import Any, ClassVar, Mapping, Optional, Sequence
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Slave
+from pythonfmu._version import __version__ as PYTHONFMU_VERSION
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+from fmu_src import state_codec as _codec
+
+#: SI base-unit exponents of the units the variable tables may use.
+UNIT_DEFINITIONS: dict[str, dict[str, int]] = {
+    "1": {},
+    "s": {"s": 1},
+    "Hz": {"s": -1},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+    "V2": {"kg": 2, "m": 4, "s": -6, "A": -2},
+}
+
+_TYPES = ("Real", "Integer", "Boolean", "String")
+_CAUSALITIES = ("parameter", "input", "output", "local")
+_VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
+_BAD_VALUE = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
+
+# Owner-less references added by keep_module_globals (one per instantiation).
+_KEPT_GLOBALS_COUNT = [0]
+
+
+def keep_module_globals(module_globals: dict) -> None:
+    """Compensate the wrapper's stray ``Py_DECREF`` of the slave module globals.
+
+    pythonfmu 0.7.0's ``findClass`` (run by every ``fmi2Instantiate``) calls
+    ``Py_DECREF`` on the borrowed result of ``PyModule_GetDict``. This adds one
+    reference that nobody releases, exactly balancing it. Call it once from
+    the slave class's ``__init__`` (which the wrapper runs once per
+    instantiation, right after ``findClass``).
+
+    Parameters
+    ----------
+    module_globals : dict
+        ``globals()`` of the slave script.
+    """
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(module_globals))
+    _KEPT_GLOBALS_COUNT[0] += 1
+
+
+@dataclass(frozen=True)
+class VarSpec:
+    """One FMI scalar variable of an FMU's variable table.
+
+    Parameters
+    ----------
+    name : str
+        FMI name (``u``, ``a[1]`` ...).
+    type : {"Real", "Integer", "Boolean", "String"}
+    causality : {"parameter", "input", "output", "local"}
+    variability : {"constant", "fixed", "tunable", "discrete", "continuous"}
+    description : str
+        Non-empty description.
+    start : float, int, bool or str, optional
+        Start value (required for inputs and parameters).
+    unit : str, optional
+        Unit; required for Real (a key of :data:`UNIT_DEFINITIONS`). Written
+        to the modelDescription for Real only (FMI 2.0 has no unit on other
+        types); shown in the HTML documentation for all.
+    min, max, nominal : float, optional
+    initial : {"exact", "approx", "calculated"}, optional
+    """
+
+    name: str
+    type: str
+    causality: str
+    variability: str
+    description: str
+    start: Any = None
+    unit: Optional[str] = None
+    min: Optional[float] = None
+    max: Optional[float] = None
+    nominal: Optional[float] = None
+    initial: Optional[str] = None
+
+    def __post_init__(self) -> None:
+        if self.type not in _TYPES:
+            raise ValueError(f"variable {self.name}: type must be one of {_TYPES}, got {self.type!r}")
+        if self.causality not in _CAUSALITIES:
+            raise ValueError(
+                f"variable {self.name}: causality must be one of {_CAUSALITIES}, got {self.causality!r}")
+        if self.variability not in _VARIABILITIES:
+            raise ValueError(
+                f"variable {self.name}: variability must be one of {_VARIABILITIES}, "
+                f"got {self.variability!r}")
+        if not self.description:
+            raise ValueError(f"variable {self.name}: description must be non-empty")
+        if self.causality in ("parameter", "input") and self.start is None:
+            raise ValueError(f"variable {self.name}: a {self.causality} needs a start value")
+        if self.causality == "parameter" and self.variability not in ("fixed", "tunable"):
+            raise ValueError(
+                f"variable {self.name}: a parameter must be fixed or tunable, got {self.variability!r}")
+        if self.type != "Real" and self.variability == "continuous":
+            raise ValueError(f"variable {self.name}: a {self.type} cannot be continuous")
+        if self.unit is not None and self.unit not in UNIT_DEFINITIONS:
+            raise ValueError(
+                f"variable {self.name}: unit must be one of {sorted(UNIT_DEFINITIONS)}, got {self.unit!r}")
+        if self.type == "Real" and self.unit is None:
+            raise ValueError(f"variable {self.name}: a Real needs a unit")
+        if self.start is not None:
+            self.check_value(self.start)
+
+    def check_value(self, value: Any) -> Any:
+        """Convert ``value`` to this variable's Python type and check its range.
+
+        Raises
+        ------
+        ValueError, TypeError
+            If the value has the wrong type, is not finite (Real) or is out of
+            ``[min, max]``.
+        """
+        if self.type == "Real":
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"{self.name} must be a real number, got {value!r}")
+            v = float(value)
+            if not math.isfinite(v):
+                raise ValueError(f"{self.name} must be finite, got {v!r}")
+        elif self.type == "Integer":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"{self.name} must be an integer, got {value!r}")
+            v = int(value)
+        elif self.type == "Boolean":
+            if not isinstance(value, (bool, int)):
+                raise TypeError(f"{self.name} must be a boolean, got {value!r}")
+            v = bool(value)
+        else:
+            if not isinstance(value, str):
+                raise TypeError(f"{self.name} must be a string, got {value!r}")
+            v = value
+        if self.min is not None and v < self.min:
+            raise ValueError(f"{self.name} must be >= {self.min!r}, got {v!r}")
+        if self.max is not None and v > self.max:
+            raise ValueError(f"{self.name} must be <= {self.max!r}, got {v!r}")
+        return v
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """Everything that defines one FMU: identifier, options, variable table.
+
+    Parameters
+    ----------
+    model_identifier : str
+        FMI modelIdentifier = model name = FMU file stem = slave class name.
+    description : str
+    variables : tuple of VarSpec
+        The variable table, in value-reference order.
+    adapter_module : str
+        Module of :mod:`fmu_src` holding the adapter class (a ThinSlave).
+    adapter_class : str
+        Name of the adapter class in that module.
+    packages : tuple of str
+        Project packages bundled in the FMU resources and imported privately.
+    sample_period : float
+        Sample period (s); the DefaultExperiment step size.
+    fixed_step : bool
+        Reject ``doStep`` with a step size other than ``sample_period``.
+    stop_time : float
+        DefaultExperiment stop time (s).
+    author, version, license : str
+    """
+
+    model_identifier: str
+    description: str
+    variables: tuple
+    adapter_module: str
+    adapter_class: str
+    packages: tuple = ()
+    sample_period: float = 0.0025
+    fixed_step: bool = False
+    stop_time: float = 1.0
+    author: str = "sac-fmu"
+    version: str = "0.1.0"
+    license: str = "MIT"
+
+    def __post_init__(self) -> None:
+        if not self.model_identifier.isidentifier():
+            raise ValueError(
+                f"model_identifier must be a Python identifier, got {self.model_identifier!r}")
+        names = [v.name for v in self.variables]
+        if len(set(names)) != len(names):
+            raise ValueError(f"{self.model_identifier}: duplicate variable names")
+        if not self.sample_period > 0:
+            raise ValueError(f"sample_period must be > 0, got {self.sample_period!r}")
+
+    def to_json(self) -> str:
+        """Canonical JSON text of the spec (floats written exactly)."""
+        return json.dumps(dataclasses.asdict(self), sort_keys=True, separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, text: str) -> "FmuSpec":
+        """Inverse of :meth:`to_json`."""
+        d = json.loads(text)
+        d["variables"] = tuple(VarSpec(**v) for v in d["variables"])
+        d["packages"] = tuple(d["packages"])
+        return cls(**d)
+
+    @property
+    def fingerprint(self) -> str:
+        """Short hash of the interface: a state is only valid for the same one."""
+        return hashlib.sha256(self.to_json().encode("utf-8")).hexdigest()[:20]
+
+    @property
+    def guid(self) -> str:
+        """Deterministic GUID derived from the interface."""
+        return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "sac-fmu:" + self.to_json())) + "}"
+
+    def var(self, name: str) -> VarSpec:
+        """The row of variable ``name``."""
+        for v in self.variables:
+            if v.name == name:
+                return v
+        raise KeyError(f"{self.model_identifier} has no variable {name!r}")
+
+
+def _fmt_start(var: VarSpec, value: Any) -> str:
+    if var.type == "Real":
+        return repr(float(value))
+    if var.type == "Integer":
+        return str(int(value))
+    if var.type == "Boolean":
+        return "true" if value else "false"
+    return str(value)
+
+
+def model_description_xml(spec: FmuSpec, log_categories: Mapping[str, str]) -> Element:
+    """The ``fmiModelDescription`` element of an FMU spec.
+
+    Written in the FMI 2.0 schema order, with UnitDefinitions, units, ranges
+    and descriptions, explicit variability, exact (``repr``) start values and
+    ModelStructure Outputs + InitialUnknowns.
+    """
+    root = Element("fmiModelDescription", {
+        "fmiVersion": "2.0",
+        "modelName": spec.model_identifier,
+        "guid": spec.guid,
+        "description": spec.description,
+        "author": spec.author,
+        "version": spec.version,
+        "license": spec.license,
+        "generationTool": f"sac-fmu {spec.version} (PythonFMU {PYTHONFMU_VERSION})",
+        "variableNamingConvention": "structured",
+        "numberOfEventIndicators": "0",
+    })
+    SubElement(root, "CoSimulation", {
+        "modelIdentifier": spec.model_identifier,
+        "needsExecutionTool": "true",
+        "canHandleVariableCommunicationStepSize": "false" if spec.fixed_step else "true",
+        "canInterpolateInputs": "false",
+        "maxOutputDerivativeOrder": "0",
+        "canRunAsynchronuously": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canNotUseMemoryManagementFunctions": "true",
+        "canGetAndSetFMUstate": "true",
+        "canSerializeFMUstate": "true",
+        "providesDirectionalDerivative": "false",
+    })
+    used = sorted({v.unit for v in spec.variables if v.type == "Real" and v.unit})
+    if used:
+        units = SubElement(root, "UnitDefinitions")
+        for name in used:
+            u = SubElement(units, "Unit", {"name": name})
+            SubElement(u, "BaseUnit", {k: str(e) for k, e in UNIT_DEFINITIONS[name].items()})
+    cats = SubElement(root, "LogCategories")
+    for name, text in log_categories.items():
+        SubElement(cats, "Category", {"name": name, "description": text})
+    SubElement(root, "DefaultExperiment", {
+        "startTime": "0.0", "stopTime": repr(float(spec.stop_time)),
+        "stepSize": repr(float(spec.sample_period))})
+    mv = SubElement(root, "ModelVariables")
+    for vr, v in enumerate(spec.variables):
+        attrib = {"name": v.name, "valueReference": str(vr), "description": v.description,
+                  "causality": v.causality, "variability": v.variability}
+        if v.initial is not None:
+            attrib["initial"] = v.initial
+        sv = SubElement(mv, "ScalarVariable", attrib)
+        t = {}
+        if v.type == "Real":
+            t["unit"] = v.unit
+            if v.nominal is not None:
+                t["nominal"] = repr(float(v.nominal))
+        if v.type in ("Real", "Integer"):
+            conv = (lambda x: repr(float(x))) if v.type == "Real" else (lambda x: str(int(x)))
+            if v.min is not None:
+                t["min"] = conv(v.min)
+            if v.max is not None:
+                t["max"] = conv(v.max)
+        if v.start is not None and v.causality != "output":
+            t["start"] = _fmt_start(v, v.start)
+        SubElement(sv, v.type, t)
+    ms = SubElement(root, "ModelStructure")
+    outs = [i + 1 for i, v in enumerate(spec.variables) if v.causality == "output"]
+    if outs:
+        o = SubElement(ms, "Outputs")
+        for i in outs:
+            # outputs change only in doStep: no direct feedthrough from inputs
+            SubElement(o, "Unknown", {"index": str(i), "dependencies": ""})
+        iu = SubElement(ms, "InitialUnknowns")
+        for i in outs:
+            SubElement(iu, "Unknown", {"index": str(i)})
+    return root
+
+
+def documentation_html(spec: FmuSpec) -> str:
+    """HTML page (``documentation/index.html``) generated from the variable table."""
+    rows = []
+    for vr, v in enumerate(spec.variables):
+        rng = ""
+        if v.min is not None or v.max is not None:
+            rng = f"[{'' if v.min is None else v.min!r}, {'' if v.max is None else v.max!r}]"
+        start = "" if v.start is None else _fmt_start(v, v.start)
+        rows.append(
+            "<tr>" + "".join(f"<td>{escape(str(c))}</td>" for c in (
+                v.name, vr, v.type, v.causality, v.variability, v.unit or "", start, rng,
+                v.description)) + "</tr>")
+    options = (f"<p>FMI 2.0 co-simulation, modelIdentifier <code>{escape(spec.model_identifier)}</code>; "
+               f"sample period {spec.sample_period!r} s; communication step: "
+               + ("exactly one sample period (other step sizes are refused)" if spec.fixed_step
+                  else "any positive step size")
+               + "; getting, setting and serializing the FMU state are supported (the state "
+                 "includes the parameters and the FMU time).</p>")
+    notes = ("<p>Errors (a value out of range, a fixed parameter set after initialization, "
+             "bytes that are not a state of this FMU) are logged with status fmi2Error, the "
+             "value or state is left unchanged, and the next doStep is refused with "
+             "fmi2Discard (the pythonfmu 0.7.0 wrapper cannot return fmi2Error from other "
+             "calls without releasing the instance).</p>")
+    return ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>"
+            f"{escape(spec.model_identifier)}</title></head><body>\n"
+            f"<h1>{escape(spec.model_identifier)}</h1>\n<p>{escape(spec.description)}</p>\n"
+            f"{options}\n{notes}\n<h2>Variables</h2>\n<table border=\"1\">\n"
+            "<tr><th>name</th><th>value reference</th><th>type</th><th>causality</th>"
+            "<th>variability</th><th>unit</th><th>start</th><th>range</th><th>description</th></tr>\n"
+            + "\n".join(rows) + "\n</table>\n</body></html>\n")
+
+
+def import_bundled(package: str, vendor_dir: Optional[Path], alias: str) -> Any:
+    """Import ``package`` from ``vendor_dir`` privately, or normally if absent.
+
+    The package is imported with its own name (so its absolute imports work),
+    with any module of that name already loaded in the process set aside, and
+    then moved in ``sys.modules`` to ``alias + "." + name``; the previous
+    modules are put back. Several FMUs bundling the same package (and a
+    Python host that has it imported) thus each use their own copy.
+
+    Parameters
+    ----------
+    package : str
+        Top-level package name, e.g. ``"plant_models"``.
+    vendor_dir : pathlib.Path or None
+        Folder holding the package; ``None`` or missing: normal import.
+    alias : str
+        Unique prefix for the private ``sys.modules`` entries.
+
+    Returns
+    -------
+    module
+    """
+    key = f"{alias}.{package}"
+    if key in sys.modules:
+        return sys.modules[key]
+    if vendor_dir is None or not (Path(vendor_dir) / package).is_dir():
+        return importlib.import_module(package)
+
+    def mine(name: str) -> bool:
+        return name == package or name.startswith(package + ".")
+
+    saved = {k: sys.modules.pop(k) for k in list(sys.modules) if mine(k)}
+    sys.path.insert(0, str(vendor_dir))
+    try:
+        importlib.invalidate_caches()
+        module = importlib.import_module(package)
+    finally:
+        sys.path.remove(str(vendor_dir))
+        loaded = {k: sys.modules.pop(k) for k in list(sys.modules) if mine(k)}
+        sys.modules.update(saved)
+        for k, m in loaded.items():
+            sys.modules[f"{alias}.{k}"] = m
+    return module
+
+
+class _Rejected:
+    """Marker returned by ``_fmu_state_from_bytes`` for invalid bytes."""
+
+    __slots__ = ("reason",)
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+
+class ThinSlave(Fmi2Slave):
+    """Base of the sac-fmu pythonfmu slaves, driven by a :class:`FmuSpec`.
+
+    Subclasses (the adapters) set nothing but the model calls below; the
+    generated slave class of each FMU sets :attr:`SPEC`.
+    """
+
+    #: The FMU spec; set by the generated slave class of each FMU.
+    SPEC: ClassVar[FmuSpec]
+
+    # ---------------------------------------------------------------- model hooks
+    def _build_model(self, params: dict) -> Any:
+        """Create the wrapped model from the parameter values (dict by FMI name)."""
+        raise NotImplementedError
+
+    def _model_outputs(self, model: Any) -> dict:
+        """Current outputs of the model, dict by FMI name."""
+        raise NotImplementedError
+
+    def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> dict:
+        """Advance the model over ``[time, time + h]``; return the outputs at ``time + h``."""
+        raise NotImplementedError
+
+    def _apply_tunable(self, model: Any, name: str, value: Any) -> None:
+        """Apply a tunable parameter change during the simulation."""
+        raise ValueError(f"parameter {name} cannot be changed during the simulation")
+
+    def _model_get_state(self, model: Any) -> dict:
+        return model.get_state()
+
+    def _model_set_state(self, model: Any, state: dict) -> None:
+        model.set_state(state)
+
+    # ---------------------------------------------------------------- set-up
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        spec = self.SPEC
+        self.modelName = spec.model_identifier
+        self.description = spec.description
+        self.author = spec.author
+        self.version = spec.version
+        self.license = spec.license
+        self.default_experiment = DefaultExperiment(
+            start_time=0.0, stop_time=spec.stop_time, step_size=spec.sample_period)
+        self._vars_by_vr = list(spec.variables)
+        self._values: dict[str, Any] = {
+            v.name: (v.check_value(v.start) if v.start is not None else _BAD_VALUE[v.type])
+            for v in spec.variables}
+        self._phase = "instantiated"
+        self._time = 0.0
+        self._pending_error: Optional[str] = None
+        self._model: Any = None
+        for v in spec.variables:
+            self.register_variable(self._pythonfmu_variable(v), nested=False)
+        try:
+            self._model = self._build_model(self._params())
+            self._values.update(self._model_outputs(self._model))
+        except Exception as exc:  # noqa: BLE001 - never across the FMI boundary
+            self._fail("instantiate", exc)
+
+    def _pythonfmu_variable(self, v: VarSpec):
+        cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}[v.type]
+        kw = dict(causality=Fmi2Causality[v.causality],
+                  variability=Fmi2Variability[v.variability], description=v.description)
+        if v.initial is not None:
+            kw["initial"] = Fmi2Initial[v.initial]
+        name = v.name
+        return cls(name, start=v.start,
+                   getter=lambda n=name: self._values[n],
+                   setter=lambda x, n=name: self._set_one(self.SPEC.var(n), x), **kw)
+
+    def to_xml(self, model_options: Optional[dict] = None) -> Element:  # noqa: D401
+        """Complete modelDescription written from the spec (called by the builder)."""
+        return model_description_xml(self.SPEC, self.log_categories)
+
+    def bundled(self, package: str) -> Any:
+        """A project package bundled in this FMU's resources (private import)."""
+        mi = self.SPEC.model_identifier
+        vendor = Path(self.resources) / f"{mi}_vendor" if self.resources else None
+        return import_bundled(package, vendor, f"_sacfmu_{mi}")
+
+    # ---------------------------------------------------------------- helpers
+    def _params(self) -> dict:
+        return {v.name: self._values[v.name] for v in self.SPEC.variables
+                if v.causality == "parameter"}
+
+    def _inputs(self) -> dict:
+        return {v.name: self._values[v.name] for v in self.SPEC.variables
+                if v.causality == "input"}
+
+    def _log(self, msg: str, status: Fmi2Status) -> None:
+        try:
+            self.log(f"[{self.SPEC.model_identifier}:{self.instance_name}] {msg}", status)
+        except Exception:  # noqa: BLE001
+            pass
+
+    def _error(self, where: str, msg: str) -> None:
+        text = f"{where}: {msg}"
+        self._log(text, Fmi2Status.error)
+        if self._pending_error is None:
+            self._pending_error = text
+
+    def _fail(self, where: str, exc: BaseException) -> None:
+        tb = traceback.extract_tb(exc.__traceback__)
+        loc = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
+        self._error(where, f"{type(exc).__name__}: {exc}{loc}")
+
+    # ---------------------------------------------------------------- FMI calls
+    def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
+                         tolerance: Optional[float] = None) -> None:
+        try:
+            self._time = float(start_time)
+        except Exception as exc:  # noqa: BLE001
+            self._fail("setupExperiment", exc)
+
+    def enter_initialization_mode(self) -> None:
+        try:
+            self._phase = "initialization"
+        except Exception as exc:  # noqa: BLE001
+            self._fail("enterInitializationMode", exc)
+
+    def exit_initialization_mode(self) -> None:
+        try:
+            self._phase = "step"
+            if self._model is None:
+                self._error("exitInitializationMode", "the model could not be created")
+        except Exception as exc:  # noqa: BLE001
+            self._fail("exitInitializationMode", exc)
+
+    def terminate(self) -> None:
+        try:
+            self._phase = "terminated"
+        except Exception as exc:  # noqa: BLE001
+            self._fail("terminate", exc)
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        try:
+            if self._pending_error is not None:
+                msg, self._pending_error = self._pending_error, None
+                self._log(f"doStep(t={current_time!r}, h={step_size!r}) refused after an "
+                          f"earlier error: {msg}", Fmi2Status.error)
+                return False
+            spec = self.SPEC
+            h = float(step_size)
+            t = float(current_time)
+            if self._phase != "step":
+                self._log(f"doStep called in state {self._phase!r}, expected after "
+                          "exitInitializationMode", Fmi2Status.error)
+                return False
+            if not (math.isfinite(h) and h > 0.0):
+                self._log(f"doStep: step size must be > 0, got {h!r}", Fmi2Status.error)
+                return False
+            if spec.fixed_step and h != spec.sample_period:
+                self._log(f"doStep: communication step size {h!r} s differs from the sample "
+                          f"period {spec.sample_period!r} s (one step = one sample)",
+                          Fmi2Status.error)
+                return False
+            if abs(t - self._time) > 1e-6 * h:
+                self._log(f"doStep: currentCommunicationPoint {t!r} s differs from the FMU "
+                          f"time {self._time!r} s", Fmi2Status.error)
+                return False
+            outputs = self._model_step(self._model, self._inputs(), t, h)
+            for name, value in outputs.items():
+                self._values[name] = value
+            self._time = t + h
+            return True
+        except Exception as exc:  # noqa: BLE001
+            self._fail(f"doStep(t={current_time!r}, h={step_size!r})", exc)
+            self._pending_error = None  # reported now, by this refusal
+            return False
+
+    def _set_one(self, var: VarSpec, value: Any) -> None:
+        if var.causality == "output" or var.variability == "constant":
+            raise ValueError(f"{var.name} is a {var.causality} ({var.variability}) and cannot be set")
+        if self._phase == "terminated":
+            raise ValueError(f"{var.name} cannot be set after terminate")
+        v = var.check_value(value)
+        if var.causality == "parameter":
+            if var.variability == "fixed" and self._phase == "step":
+                raise ValueError(f"{var.name} is a fixed parameter: it can only be set before "
+                                 "exitInitializationMode")
+            if self._phase == "step":
+                self._apply_tunable(self._model, var.name, v)
+            else:
+                params = self._params()
+                params[var.name] = v
+                model = self._build_model(params)  # validates the parameter set
+                self._model = model
+                self._values[var.name] = v
+                self._values.update(self._model_outputs(model))
+                return
+        self._values[var.name] = v
+
+    def _get_many(self, vrs: Sequence[int], typ: str, conv: Any) -> list:
+        out = []
+        for vr in vrs:
+            try:
+                var = self._vars_by_vr[vr]
+                if var.type != typ:
+                    raise TypeError(f"value reference {vr} ({var.name}) is a {var.type}, not a {typ}")
+                out.append(conv(self._values[var.name]))
+            except Exception as exc:  # noqa: BLE001
+                self._fail(f"get{typ}(vr={vr!r})", exc)
+                out.append(_BAD_VALUE[typ])
+        return out
+
+    def _set_many(self, vrs: Sequence[int], values: Sequence[Any], typ: str) -> None:
+        try:
+            pairs = list(zip(vrs, values))
+        except Exception as exc:  # noqa: BLE001
+            self._fail(f"set{typ}", exc)
+            return
+        for vr, value in pairs:
+            try:
+                if not 0 <= vr < len(self._vars_by_vr):
+                    raise ValueError(f"no variable with value reference {vr}")
+                var = self._vars_by_vr[vr]
+                if var.type != typ:
+                    raise TypeError(f"value reference {vr} ({var.name}) is a {var.type}, not a {typ}")
+                self._set_one(var, value)
+            except Exception as exc:  # noqa: BLE001
+                self._fail(f"set{typ}(vr={vr!r}, value={value!r})", exc)
+
+    def get_real(self, vrs):
+        return self._get_many(vrs, "Real", float)
+
+    def get_integer(self, vrs):
+        return self._get_many(vrs, "Integer", int)
+
+    def get_boolean(self, vrs):
+        return self._get_many(vrs, "Boolean", bool)
+
+    def get_string(self, vrs):
+        return self._get_many(vrs, "String", str)
+
+    def set_real(self, vrs, values):
+        self._set_many(vrs, values, "Real")
+
+    def set_integer(self, vrs, values):
+        self._set_many(vrs, values, "Integer")
+
+    def set_boolean(self, vrs, values):
+        self._set_many(vrs, values, "Boolean")
+
+    def set_string(self, vrs, values):
+        self._set_many(vrs, values, "String")
+
+    # ---------------------------------------------------------------- FMU state
+    def capture_state(self) -> dict:
+        """The complete FMU state as a plain dict (parameters, time, values, model)."""
+        return {
+            "time": float(self._time),
+            "values": dict(self._values),
+            "model": self._model_get_state(self._model),
+        }
+
+    def restore_state(self, state: dict) -> None:
+        """Restore a dict from :meth:`capture_state`; all or nothing.
+
+        Raises
+        ------
+        ValueError
+            If the state does not fit this FMU; nothing is changed then.
+        """
+        if not isinstance(state, dict) or set(state) != {"time", "values", "model"}:
+            raise ValueError("FMU state must have exactly the keys time, values, model")
+        values = state["values"]
+        names = {v.name for v in self.SPEC.variables}
+        if not isinstance(values, dict) or set(values) != names:
+            raise ValueError("FMU state variables do not match this FMU's variables")
+        checked = {}
+        for v in self.SPEC.variables:
+            checked[v.name] = v.check_value(values[v.name]) if v.causality != "output" \
+                else values[v.name]
+        t = float(state["time"])
+        params = {v.name: checked[v.name] for v in self.SPEC.variables
+                  if v.causality == "parameter"}
+        model = self._build_model(params)
+        self._model_set_state(model, state["model"])
+        # nothing above changed self: commit
+        self._model = model
+        self._values = checked
+        self._time = t
+
+    def _get_fmu_state(self):
+        try:
+            return _codec.encode_state(self.capture_state(), self.SPEC.model_identifier,
+                                       self.SPEC.fingerprint)
+        except Exception as exc:  # noqa: BLE001
+            self._fail("getFMUstate", exc)
+            return _Rejected(f"getFMUstate failed: {exc}")
+
+    def _set_fmu_state(self, state) -> None:
+        try:
+            if isinstance(state, _Rejected):
+                raise ValueError(f"rejected FMU state: {state.reason}")
+            if not isinstance(state, (bytes, bytearray)):
+                raise TypeError(f"FMU state of type {type(state).__name__} is not a state of "
+                                f"{self.SPEC.model_identifier}")
+            self.restore_state(_codec.decode_state(state, self.SPEC.model_identifier,
+                                                   self.SPEC.fingerprint))
+        except Exception as exc:  # noqa: BLE001
+            self._fail("setFMUstate (state left unchanged)", exc)
+
+    @classmethod
+    def _check_bytes(cls, data: bytes) -> Any:
+        try:
+            _codec.decode_state(data, cls.SPEC.model_identifier, cls.SPEC.fingerprint)
+            return bytes(data)
+        except Exception as exc:  # noqa: BLE001
+            return _Rejected(f"{type(exc).__name__}: {exc}")
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        # called on the class, twice per serialization (size, then bytes):
+        # the state already is the deterministic byte string
+        if isinstance(state, (bytes, bytearray)):
+            return bytes(state)
+        return b""
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        # a static method cannot know the class it is called on: the check
+        # against this FMU happens in _set_fmu_state (decode_state validates
+        # magic, version, model identifier, interface fingerprint, checksum)
+        try:
+            return bytes(data)
+        except Exception as exc:  # noqa: BLE001
+            return _Rejected(f"{type(exc).__name__}: {exc}")

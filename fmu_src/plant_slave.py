@@ -1,0 +1,124 @@
+"""Thin FMU adapter of :class:`plant_models.CMMPlant` (the CMM X axis with its arm).
+
+One variable table (:func:`plant_variables`) and one adapter class
+(:class:`PlantSlave`); :func:`fmu_specs` lists the plant FMUs that
+:func:`fmu_src.build.build_all` builds: ``CMMPlant`` (parameter
+``arm_extension``, tunable) and the presets ``CMMPlant_retracted``,
+``CMMPlant_mid``, ``CMMPlant_extended`` (same model, ``arm_extension`` start
+preset).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from fmu_src.fmi_base import FmuSpec, ThinSlave, VarSpec
+
+#: Project packages bundled in the plant FMUs.
+PACKAGES = ("plant_models",)
+
+# Parameters of PlantParameters exposed as FMU parameters:
+# name -> (type, variability, unit, min, max, description)
+_PARAMETERS = {
+    "arm_extension": ("Real", "tunable", "1", 0.0, 1.0,
+                      "Horizontal arm extension: 0 = fully retracted, 1 = fully extended "
+                      "(tunable: may change during a run)"),
+    "noise_std": ("Real", "fixed", "V", 0.0, None,
+                  "Standard deviation of the accelerometer measurement noise"),
+    "sensor_bias": ("Real", "fixed", "V", None, None,
+                    "Constant bias (mean) of the accelerometer measurement"),
+    "seed": ("Integer", "fixed", "1", 0, None,
+             "Seed of the measurement-noise generator (same seed, same run)"),
+}
+
+
+def _defaults() -> dict:
+    from plant_models import PlantParameters
+
+    return {f.name: getattr(PlantParameters(), f.name) for f in dataclasses.fields(PlantParameters)}
+
+
+def plant_variables(arm_extension: float | None = None) -> tuple:
+    """Variable table of a plant FMU.
+
+    Parameters
+    ----------
+    arm_extension : float, optional
+        Start value of ``arm_extension`` (default: PlantParameters' default).
+
+    Returns
+    -------
+    tuple of VarSpec
+    """
+    defaults = _defaults()
+    rows = [
+        VarSpec("u", "Real", "input", "continuous", "Servo command, held over the step",
+                start=0.0, unit="V"),
+        VarSpec("y", "Real", "output", "continuous",
+                "Measured vibration: accelerometer after the anti-aliasing filter, with "
+                "noise and bias", unit="V"),
+        VarSpec("velocity", "Real", "output", "continuous", "X-axis carriage velocity",
+                unit="m/s"),
+        VarSpec("position", "Real", "output", "continuous", "X-axis carriage position",
+                unit="m"),
+    ]
+    for name, (typ, var, unit, lo, hi, text) in _PARAMETERS.items():
+        if name not in defaults:
+            continue
+        start = defaults[name] if not (name == "arm_extension" and arm_extension is not None) \
+            else arm_extension
+        start = float(start) if typ == "Real" else int(start)
+        rows.append(VarSpec(name, typ, "parameter", var, text, start=start, unit=unit,
+                            min=lo, max=hi))
+    return tuple(rows)
+
+
+def fmu_specs(n_max: int = 8) -> list[FmuSpec]:
+    """The plant FMUs: ``CMMPlant`` and its three arm-extension presets.
+
+    Parameters
+    ----------
+    n_max : int
+        Unused (controller capacity); accepted for a uniform builder hook.
+    """
+    from plant_models import PRESETS
+
+    common = dict(adapter_module="plant_slave", adapter_class="PlantSlave",
+                  packages=PACKAGES, sample_period=0.0025, fixed_step=False, stop_time=1.0)
+    specs = [FmuSpec(
+        "CMMPlant",
+        "CMM X axis with its horizontal arm (plant_models.CMMPlant); parameter "
+        "arm_extension in [0, 1]", plant_variables(), **common)]
+    for preset, ext in PRESETS.items():
+        specs.append(FmuSpec(
+            f"CMMPlant_{preset}",
+            f"CMM X axis with its horizontal arm, preset '{preset}' (arm_extension = {ext!r})",
+            plant_variables(float(ext)), **common))
+    return specs
+
+
+class PlantSlave(ThinSlave):
+    """pythonfmu adapter of :class:`plant_models.CMMPlant`."""
+
+    def _pm(self) -> Any:
+        pm = getattr(self, "_plant_models", None)
+        if pm is None:
+            pm = self._plant_models = self.bundled("plant_models")
+        return pm
+
+    def _build_model(self, params: dict) -> Any:
+        pm = self._pm()
+        return pm.CMMPlant(pm.PlantParameters(**params))
+
+    def _model_outputs(self, model: Any) -> dict:
+        o = model.outputs()
+        return {"y": float(o.y), "velocity": float(o.velocity), "position": float(o.position)}
+
+    def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> dict:
+        o = model.step(inputs["u"], h)
+        return {"y": float(o.y), "velocity": float(o.velocity), "position": float(o.position)}
+
+    def _apply_tunable(self, model: Any, name: str, value: Any) -> None:
+        if name != "arm_extension":
+            raise ValueError(f"parameter {name} cannot be changed during the simulation")
+        model.set_arm_extension(value)

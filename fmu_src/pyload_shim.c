@@ -1,0 +1,37 @@
+/*
+ * sac-fmu: make libpython visible to the pythonfmu binary in non-Python hosts.
+ *
+ * The pythonfmu 0.7.0 binary leaves the Py* symbols undefined and is not
+ * linked to libpython. This tiny library is added as NEEDED to the FMU's
+ * binary (patchelf). It is itself linked to the build Python's libpython
+ * (found through its RUNPATH), so the binary's Py* references resolve when
+ * the host loads the FMU; its constructor then re-opens libpython with
+ * RTLD_GLOBAL so that Python extension modules (numpy, scipy) imported by
+ * the embedded interpreter also find the Py* symbols.
+ *
+ * If the host process already exports the Python C API (a Python host such
+ * as fmpy or libcosimpy), nothing is done.
+ *
+ * Build: gcc -shared -fPIC -O2 -DSACFMU_LIBPYTHON='"/path/libpython3.X.so.1.0"'
+ *        -o libX_pyload.so pyload_shim.c -L<libdir> -lpython3.X -ldl
+ *        -Wl,-rpath,<libdir> -Wl,--enable-new-dtags
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <stdio.h>
+
+#ifndef SACFMU_LIBPYTHON
+#error "define SACFMU_LIBPYTHON as the path of the build Python's shared libpython"
+#endif
+
+__attribute__((constructor)) static void sacfmu_make_libpython_global(void)
+{
+    /* the global scope (not this library's own dependencies) */
+    void *program = dlopen(NULL, RTLD_NOW);
+    if (program != NULL && dlsym(program, "Py_IsInitialized") != NULL) {
+        return; /* the host already exports the Python C API */
+    }
+    if (dlopen(SACFMU_LIBPYTHON, RTLD_NOW | RTLD_GLOBAL) == NULL) {
+        fprintf(stderr, "sac-fmu: cannot load %s: %s\n", SACFMU_LIBPYTHON, dlerror());
+    }
+}
