@@ -182,7 +182,7 @@ class OrderSelector:
         f = self._f(i, j)
         if math.isnan(f):
             return None
-        return f > self._q[j - i - 1, self._m, j]
+        return bool(f > self._q[j - i - 1, self._m, j])
 
     def _search(self, k: int) -> int:
         n = self._n
