@@ -98,8 +98,10 @@ class PlantParameters:
         the command has authority at 20-35 Hz, which the paper's active
         control needs).
     servo_damping : float
-        Damping ratio of the velocity loop, default 0.7 (judgement: a
-        tuned PI velocity loop).
+        Damping ratio of the velocity loop, default 0.8 (judgement: a
+        tuned PI velocity loop with 1.5% velocity overshoot; a larger
+        overshoot reverses the carriage briefly at the end of a -X move and
+        then excites the +X-only drive mode, against Fig. 4).
     servo_delay : float
         Transport delay [s] from command to servo (D/A, PWM amplifier,
         current loop). Default 3 ms (judgement: "a few milliseconds"; not a
@@ -130,8 +132,9 @@ class PlantParameters:
         ``sum p_i <= 1`` (for a cantilever the full set sums to 1; the rest
         is the quasi-static part). Independent of the length for a given
         mode shape (textbook: base-excited cantilever). Default
-        (0.35, 0.12, 0.10, 0.08) (judgement: the first mode dominates; the
-        Fig. 3 peaks are clearly visible).
+        (0.30, 0.16, 0.13, 0.11) (judgement: the first mode dominates; the
+        Fig. 3 peaks stand 15-20 dB above their surroundings in a Welch
+        spectrum of a move, as in Fig. 3).
     drive_mode_frequency : float
         Natural frequency [Hz] of the drive (belt / guide) mode, 30.8 Hz
         (paper Fig. 4; notes: a drive effect, present in +X only).
@@ -160,14 +163,14 @@ class PlantParameters:
     seed: int = 0
     servo_gain: float = 0.05
     servo_frequency: float = 12.0
-    servo_damping: float = 0.7
+    servo_damping: float = 0.8
     servo_delay: float = 0.003
     arm_length_retracted: float = 0.5
     arm_length_extended: float = 1.3
     arm_mode_frequencies_extended: Tuple[float, ...] = (14.0, 21.2, 26.5, 34.2)
     arm_mode_exponents: Tuple[float, ...] = (1.5, 2.0, 2.0, 2.0)
     arm_mode_damping: Tuple[float, ...] = (0.02, 0.015, 0.015, 0.015)
-    arm_mode_participation: Tuple[float, ...] = (0.35, 0.12, 0.10, 0.08)
+    arm_mode_participation: Tuple[float, ...] = (0.30, 0.16, 0.13, 0.11)
     drive_mode_frequency: float = 30.8
     drive_mode_damping: float = 0.02
     drive_mode_participation: float = 0.08
