@@ -64,6 +64,9 @@ UNIT_DEFINITIONS: dict[str, dict[str, int]] = {
     "m/s2": {"m": 1, "s": -2},
     "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
     "V2": {"kg": 2, "m": 4, "s": -6, "A": -2},
+    "m/(s.V)": {"kg": -1, "m": -1, "s": 2, "A": 1},
+    # V per standard gravity (9.80665 m/s2)
+    "V/g": {"kg": 1, "m": 1, "s": -1, "A": -1, "factor": 1.0 / 9.80665},
 }
 
 _TYPES = ("Real", "Integer", "Boolean", "String")
@@ -315,7 +318,8 @@ def model_description_xml(spec: FmuSpec, log_categories: Mapping[str, str]) -> E
         units = SubElement(root, "UnitDefinitions")
         for name in used:
             u = SubElement(units, "Unit", {"name": name})
-            SubElement(u, "BaseUnit", {k: str(e) for k, e in UNIT_DEFINITIONS[name].items()})
+            SubElement(u, "BaseUnit", {k: (repr(e) if isinstance(e, float) else str(e))
+                                      for k, e in UNIT_DEFINITIONS[name].items()})
     cats = SubElement(root, "LogCategories")
     for name, text in log_categories.items():
         SubElement(cats, "Category", {"name": name, "description": text})
@@ -594,6 +598,11 @@ class ThinSlave(Fmi2Slave):
             if not (math.isfinite(h) and h > 0.0):
                 self._log(f"doStep: step size must be > 0, got {h!r}", Fmi2Status.error)
                 return False
+            tsp = spec.sample_period
+            if h != tsp and abs(h - tsp) <= 4.0 * math.ulp(max(abs(t), abs(t + h), tsp)):
+                # the host's floating-point time arithmetic (libcosim passes
+                # h = t(k+1) - t(k) of its integer-ns clock): one sample period
+                h = tsp
             if spec.fixed_step and h != spec.sample_period:
                 self._log(f"doStep: communication step size {h!r} s differs from the sample "
                           f"period {spec.sample_period!r} s (one step = one sample)",
@@ -745,14 +754,6 @@ class ThinSlave(Fmi2Slave):
                                                    self.SPEC.fingerprint))
         except Exception as exc:  # noqa: BLE001
             self._fail("setFMUstate (state left unchanged)", exc)
-
-    @classmethod
-    def _check_bytes(cls, data: bytes) -> Any:
-        try:
-            _codec.decode_state(data, cls.SPEC.model_identifier, cls.SPEC.fingerprint)
-            return bytes(data)
-        except Exception as exc:  # noqa: BLE001
-            return _Rejected(f"{type(exc).__name__}: {exc}")
 
     @staticmethod
     def _fmu_state_to_bytes(state) -> bytes:
