@@ -77,13 +77,18 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+def _all_finite(arr: FloatArray) -> bool:
+    # one reduction instead of an elementwise isfinite; an overflowing sum falls back to the exact test
+    return math.isfinite(float(arr.sum())) or bool(np.isfinite(arr).all())
+
+
 def _finite_vector(name: str, value: ArrayLike, length: int | None = None) -> FloatArray:
     arr = np.array(value, dtype=float, copy=True)
     if arr.ndim != 1:
         raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
     if length is not None and arr.shape[0] != length:
         raise ValueError(f"{name} must have length {length}, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
+    if not _all_finite(arr):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
@@ -105,7 +110,7 @@ def _check_ss(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[FloatArray, Flo
     n = A.shape[0]
     B = _finite_vector("B", np.ravel(B), n)
     C = _finite_vector("C", np.ravel(C), n)
-    if not np.all(np.isfinite(A)):
+    if not _all_finite(A):
         raise ValueError(f"A must be finite, got {A.tolist()}")
     return A, B, C
 
@@ -188,7 +193,17 @@ def two_step_prediction(A: ArrayLike, B: ArrayLike, C: ArrayLike, x_hat: ArrayLi
     float
         ``C A^2 x + C A B u_now + C B u_next``.
     """
-    return float(predict_outputs(A, B, C, x_hat, [u_now, u_next])[1])
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float).ravel()
+    C = np.asarray(C, dtype=float).ravel()
+    x = np.asarray(x_hat, dtype=float)
+    # (8) Yhat(k+2|k) = C A^2 X(k) + C A B U(k) + C B U(k+1)
+    x1 = A @ x + B * u_now
+    y2 = float(C @ (A @ x1 + B * u_next))
+    if not math.isfinite(y2):
+        raise ValueError(f"x_hat, u_now, u_next must be finite, got x_hat={x.tolist()}, u_now={u_now}, "
+                         f"u_next={u_next}")
+    return y2
 
 
 def prediction_matrices(A: ArrayLike, B: ArrayLike, C: ArrayLike, horizon: int,
@@ -215,14 +230,18 @@ def prediction_matrices(A: ArrayLike, B: ArrayLike, C: ArrayLike, horizon: int,
     """
     A, B, C = _check_ss(A, B, C)
     Np, Nu = _check_horizons(horizon, control_horizon)
+    return _prediction_matrices(A, B, C, Np, Nu)
+
+
+def _prediction_matrices(A: FloatArray, B: FloatArray, C: FloatArray, Np: int,
+                         Nu: int) -> tuple[FloatArray, FloatArray, FloatArray]:
     n = A.shape[0]
-    Phi = np.empty((Np, n))
-    g = np.empty(Np)
-    row = C.copy()  # C A^(i-1)
+    rows = np.empty((Np + 1, n))  # rows[i] = C A^i
+    rows[0] = C
     for i in range(Np):
-        g[i] = row @ B  # g_{i+1} = C A^i B
-        row = row @ A
-        Phi[i] = row  # C A^(i+1)
+        np.dot(rows[i], A, out=rows[i + 1])
+    Phi = rows[1:]
+    g = rows[:Np] @ B  # g_i = C A^(i-1) B, i = 1..Np
     Gamma = np.cumsum(g)
     G = np.zeros((Np, Nu))
     for j in range(Nu):
@@ -292,6 +311,17 @@ class KalmanFilter:
         self.innovation = 0.0
         self.innovation_var = 0.0
         self._tmp = np.empty((n, n))
+        self._c_is_e1 = False
+        self._classify_P()
+
+    def _classify_P(self) -> None:
+        # Exact structure flags of P for the dead-beat fast path (no approximation):
+        # _p_zero: P == 0; _p_e1: P == P[0,0] e_1 e_1^T (and C = e_1).
+        P = self.P
+        self._p_zero = not P.any()
+        rest = P.copy()
+        rest[0, 0] = 0.0
+        self._p_e1 = self._c_is_e1 and not self._p_zero and not rest.any()
 
     def set_model(self, A: ArrayLike, B: ArrayLike, C: ArrayLike, noise_var: float = 1.0,
                   meas_var: float = 0.0) -> None:
@@ -332,7 +362,9 @@ class KalmanFilter:
         self.Q = Q
         self.R = meas_var
         self._c_is_e1 = bool(C[0] == 1.0 and not np.any(C[1:]))
+        self._q00 = noise_var
         self.has_model = True
+        self._classify_P()
 
     def reset_covariance(self, p_s: float) -> None:
         """``P = p_s * I`` (paper 3.2, on an abrupt change); ``p_s > 0``."""
@@ -340,6 +372,7 @@ class KalmanFilter:
         if p_s <= 0.0:
             raise ValueError(f"p_s must be > 0, got {p_s}")
         self.P = p_s * np.eye(self.n)
+        self._classify_P()
 
     def _require_model(self) -> None:
         if not self.has_model:
@@ -363,6 +396,27 @@ class KalmanFilter:
             raise ValueError(f"y must be finite, got {y}")
         y = float(y)
         P = self.P
+        if self._p_e1:
+            # fast path, P = p00 e_1 e_1^T: the same operations as below on the nonzero entries
+            p00 = float(P[0, 0])
+            e = y - float(self.x[0])
+            s = p00 + self.R
+            self.innovation = e
+            self.innovation_var = s
+            if s <= 0.0:
+                return e
+            kk = p00 / s
+            x = self.x.copy()
+            x[0] += kk * e
+            self.x = x
+            p_new = p00 - kk * p00
+            P = np.zeros((self.n, self.n))
+            if p_new == 0.0:
+                self._p_zero, self._p_e1 = True, False
+            else:
+                P[0, 0] = p_new
+            self.P = P
+            return e
         if self._c_is_e1:
             pc = P[:, 0].copy()
             e = y - float(self.x[0])
@@ -380,6 +434,7 @@ class KalmanFilter:
         self.x = self.x + k * e
         P = P - np.outer(k, pc)
         self.P = 0.5 * (P + P.T)
+        self._classify_P()
         return e
 
     def predict(self, u: float) -> None:
@@ -395,10 +450,18 @@ class KalmanFilter:
             raise ValueError(f"u must be finite, got {u}")
         # (7) X(k+1) = A X(k) + B U(k);  P = A P A^T + Q
         self.x = self.A @ self.x + self.B * float(u)
+        if self._p_zero:
+            # A 0 A^T + Q = Q exactly (dead-beat steady state)
+            P = np.zeros((self.n, self.n))
+            P[0, 0] = self._q00
+            self.P = P
+            self._p_zero, self._p_e1 = False, self._c_is_e1
+            return
         np.dot(self.A, self.P, out=self._tmp)
         P = self._tmp @ self._AT
-        P[0, 0] += self.Q[0, 0]
+        P[0, 0] += self._q00
         self.P = P
+        self._p_zero = self._p_e1 = False
 
     def step(self, y: float, u_prev: float) -> float:
         """Combined step: :meth:`predict` with ``u(k-1)``, then :meth:`update` with ``y(k)``."""
@@ -454,6 +517,7 @@ class KalmanFilter:
             x[j - 1] = acc
         self.x = x
         self.P = np.zeros((n, n)) if p_reset is None else p_reset * np.eye(n)
+        self._classify_P()
 
     def get_state(self) -> dict[str, Any]:
         """Complete state (copies), for a bit-exact :meth:`set_state`."""
@@ -478,6 +542,7 @@ class KalmanFilter:
         else:
             self.has_model = False
         self.x, self.P = x, P
+        self._classify_P()
         self.innovation = float(state["innovation"])
         self.innovation_var = float(state["innovation_var"])
 
@@ -533,18 +598,23 @@ class PredictiveLaw:
         self.A, self.B, self.C = A, B, C
         self.horizon, self.control_horizon = Np, Nu
         self.weight, self.relative_weight = weight, bool(relative_weight)
-        Phi, Gamma, G = prediction_matrices(A, B, C, Np, Nu)
+        Phi, Gamma, G = _prediction_matrices(A, B, C, Np, Nu)
         self.Phi, self.Gamma, self.G = Phi, Gamma, G
         self.g = G[:, 0].copy()
         gg = float(self.g @ self.g)
         self.R_eff = weight * gg if relative_weight else weight
         n = A.shape[0]
-        if not np.any(G):
+        if gg == 0.0:
             self.Kx = np.zeros(n)
             self.ks = 0.0
+        elif Nu == 1:
+            den = gg + self.R_eff
+            # (10) U(k) = -{sum g_i^2 + R}^-1 {sum g_i f_i},  f = Phi x + Gamma u_s
+            self.Kx = (self.g @ Phi) / den
+            self.ks = float(self.g @ Gamma) / den
         else:
             M = G.T @ G + self.R_eff * np.eye(Nu)
-            if np.linalg.cond(M) > 1e14:
+            if self.R_eff == 0.0 and np.linalg.cond(M) > 1e14:
                 raise ValueError(f"weight must make G^T G + R I invertible, got R={self.R_eff} (singular)")
             # (10) U(k) = -{sum g_i^T g_i + R}^-1 {sum g_i^T f_i}; first row for Nu > 1
             first = np.linalg.solve(M, G.T)[0]

@@ -162,8 +162,9 @@ def textbook_kf(A, B, C, Q, R, x0, P0, ys, us):
     return out
 
 
-@pytest.mark.parametrize("general_c", [False, True])
-def test_kf_matches_textbook_filter(general_c):
+@pytest.mark.parametrize("general_c,r", [(False, 0.05), (True, 0.05), (False, 0.0), (True, 0.0)])
+def test_kf_matches_textbook_filter(general_c, r):
+    # r = 0 with C = e_1 runs the dead-beat fast path (P = 0 / P = Q) after n samples
     rng = np.random.default_rng(7)
     n = 4
     a, b = random_arx(rng, n)
@@ -171,7 +172,7 @@ def test_kf_matches_textbook_filter(general_c):
     if general_c:
         C = rng.normal(size=n)
     y, u = arx_data(rng, a, b, 50)
-    s2, r = 0.3, 0.05
+    s2 = 0.3
     kf = KalmanFilter(n, p_init=2.0)
     kf.set_model(A, B, C, noise_var=s2, meas_var=r)
     Q = np.zeros((n, n))
@@ -182,6 +183,26 @@ def test_kf_matches_textbook_filter(general_c):
         np.testing.assert_allclose(kf.x, ref[t][0], rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(kf.P, ref[t][1], rtol=1e-8, atol=1e-12)
         kf.predict(u[t])
+    # after a covariance reset the general path runs again, still equal to the textbook filter
+    kf.update(y[0])
+    kf.reset_covariance(4.0)
+    ref = textbook_kf(A, B, C, Q, r, kf.x, 4.0 * np.eye(n), y[1:20], u[1:20])
+    for t in range(19):
+        kf.update(y[t + 1])
+        np.testing.assert_allclose(kf.x, ref[t][0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(kf.P, ref[t][1], rtol=1e-8, atol=1e-12)
+        kf.predict(u[t + 1])
+
+
+def test_kf_model_order_change_redimensions():
+    rng = np.random.default_rng(12)
+    kf = KalmanFilter(2)
+    a, b = random_arx(rng, 5)
+    kf.set_model(*arx_to_observer_ss(a, b), noise_var=0.1)
+    assert kf.x.shape == (5,) and kf.P.shape == (5, 5) and kf.n == 5
+    y, u = arx_data(rng, a, b, 30)
+    run_kf(kf, y, u, 20)
+    assert kf.x[0] == pytest.approx(y[20], abs=1e-12)
 
 
 def test_kf_steady_state_matches_dlqe():
