@@ -54,8 +54,11 @@ velocity linear in time between its two end values (the only approximation;
 it is exact whenever ``c`` is saturated at 0 or 1, i.e. for ``|v| > 20 v_d``). Every path through ``A(c)`` contains at most
 one ``c``-dependent edge (servo -> drive mode, servo -> filter), so the exact
 step map is *affine in c*: ``M(c) = M(0) + c (M(1) - M(0))``; both are cached
-per (step length, extension, break-point offsets). Break points within 1e-12 s
-of the step ends are snapped to them (a timing error below 1 ps).
+per (step length, extension, break-point offsets), so a fixed-step run
+computes matrix exponentials only in its first steps (about 6 us per step
+afterwards); a variable step or a continuously changing extension computes
+them again (about 0.1-0.3 ms per step). Break points within 1e-12 s of the
+step ends are snapped to them (a timing error below 1 ps).
 
 Noise: one standard normal is drawn per output sample, in order, from a PCG64
 generator seeded with ``seed``, so output ``k`` has the same noise whatever
@@ -293,7 +296,6 @@ class CMMPlant:
         self._rng = np.random.Generator(np.random.PCG64(params.seed))
         self._noise = params.noise_std * self._rng.standard_normal()
         self._cache: "OrderedDict[tuple, tuple]" = OrderedDict()
-        self._aug: Dict[float, Tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ properties
     @property
