@@ -284,6 +284,12 @@ class KalmanFilter:
     Model: ``x(k+1) = A x(k) + B u(k) + w(k)``, ``y(k) = C x(k) + r(k)``, with
     ``Q = noise_var * e_1 e_1^T`` (the ARX equation error entering the output state)
     and ``R = meas_var`` (default 0: the ARX model has no separate sensor noise).
+
+    With ``R = 0`` and ``C = e_1`` the filter is dead-beat: ``P(k|k)`` becomes exactly
+    zero after ``n`` samples and ``P(k+1|k) = Q``.  That structure is detected
+    exactly and then handled without matrix products (same numbers as the general
+    recursion), so a step costs ~3 us instead of ~11 us at n = 8; the general path
+    runs for ``n`` samples after :meth:`reset_covariance` or with ``meas_var > 0``.
     """
 
     def __init__(self, n: int, p_init: float = 1.0) -> None:
