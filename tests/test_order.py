@@ -201,10 +201,10 @@ def test_non_finite_or_misshaped_increments_rejected_without_state_change():
     strict=True,
     reason="paper Fig. 3 suggests more modes (a higher order) with the arm extended; on the "
     "project's CMMPlant model (this input, seed, noise_std 2 mV) the F-test accepts a HIGHER "
-    "mean order retracted (7.9) than extended (6.2): the accepted order is the number of ARX "
-    "parameters the sampled servo + modes + filter response needs at the given SNR, and the "
-    "retracted modes (59-231 Hz) sit near the 50 Hz filter and Nyquist; reported to the lead, "
-    "figures in benchmarks/bench_identifier.py",
+    "mean order retracted (7.9) than extended (7.3), and the comparison flips with noise level "
+    "and input (results/bench_identifier.md section 5): the accepted order is the number of ARX "
+    "parameters the sampled servo + modes + filter response needs at the given SNR; the "
+    "retracted modes (59-231 Hz) sit near the 50 Hz filter and Nyquist. Reported to the lead.",
 )
 def test_on_plant_extended_arm_gives_higher_order_than_retracted():
     plant_models = pytest.importorskip("plant_models")
