@@ -124,9 +124,9 @@ def _rewrite_imports(text: str, prefix: str) -> str:
     text = re.sub(r"^(\s*)from fmu_src\.(\w+) import ", rf"\1from {prefix}\2 import ", text,
                   flags=re.M)
     # from fmu_src import X as Y    ->  import <prefix>X as Y
-    text = re.sub(r"^(\s*)from fmu_src import (\w+) as (\w+)\s*$", rf"\1import {prefix}\2 as \3",
+    text = re.sub(r"^(\s*)from fmu_src import (\w+) as (\w+)[ \t]*$", rf"\1import {prefix}\2 as \3",
                   text, flags=re.M)
-    text = re.sub(r"^(\s*)from fmu_src import (\w+)\s*$", rf"\1import {prefix}\2 as \2", text,
+    text = re.sub(r"^(\s*)from fmu_src import (\w+)[ \t]*$", rf"\1import {prefix}\2 as \2", text,
                   flags=re.M)
     if re.search(r"^\s*(from|import) fmu_src\b", text, flags=re.M):
         raise ValueError("unsupported import of fmu_src in a module bundled in an FMU")

@@ -1,0 +1,268 @@
+"""Building the FMUs: files, modelDescription, documentation, state codec, validator.
+
+References: the registry of FMU specs (``fmu_src.build.fmu_specs``) for the
+list of FMUs; ``plant_models.PlantParameters`` defaults and ``PRESETS`` for
+the start values; ``fmpy.validation.validate_fmu`` for the FMI schema and
+rules; the FMI 2.0 standard for the attributes required here; numpy's own
+bytes for the codec's bit-exactness.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmu_src import state_codec
+from fmu_src.build import _rewrite_imports, fmu_specs
+from fmu_src.fmi_base import UNIT_DEFINITIONS, FmuSpec, VarSpec
+from plant_models import PRESETS, PlantParameters
+
+pytestmark = pytest.mark.fmu
+
+PLANTS = ["CMMPlant"] + [f"CMMPlant_{p}" for p in PRESETS]
+
+
+def _md(fmu: Path) -> ET.Element:
+    with zipfile.ZipFile(fmu) as z:
+        return ET.fromstring(z.read("modelDescription.xml"))
+
+
+def test_build_all_builds_every_registered_fmu(fmu_dir):
+    expected = {s.model_identifier for s in fmu_specs(8)}
+    assert set(PLANTS) <= expected
+    built = {p.stem for p in fmu_dir.glob("*.fmu")}
+    assert built == expected
+    for stem in built:
+        md = _md(fmu_dir / f"{stem}.fmu")
+        # modelIdentifier = model name = file stem; binary named after it
+        assert md.get("modelName") == stem
+        assert md.find("CoSimulation").get("modelIdentifier") == stem
+        with zipfile.ZipFile(fmu_dir / f"{stem}.fmu") as z:
+            assert f"binaries/linux64/{stem}.so" in z.namelist()
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_fmpy_validation_reports_no_problem(fmu_dir, name):
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(fmu_dir / f"{name}.fmu")) == []
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_model_description_units_descriptions_structure(fmu_dir, name):
+    md = _md(fmu_dir / f"{name}.fmu")
+    cs = md.find("CoSimulation")
+    assert cs.get("canGetAndSetFMUstate") == "true"
+    assert cs.get("canSerializeFMUstate") == "true"
+    assert cs.get("canHandleVariableCommunicationStepSize") == "true"  # plant: any h > 0
+    assert float(md.find("DefaultExperiment").get("stepSize")) == 0.0025
+    units = {u.get("name") for u in md.find("UnitDefinitions")}
+    svs = list(md.find("ModelVariables"))
+    for sv in svs:
+        assert sv.get("description"), sv.get("name")
+        assert sv.get("variability"), sv.get("name")
+        real = sv.find("Real")
+        if real is not None:
+            assert real.get("unit") in units, sv.get("name")
+    # every unit used is defined with its SI exponents
+    for u in md.find("UnitDefinitions"):
+        base = u.find("BaseUnit")
+        exps = {k: v for k, v in UNIT_DEFINITIONS[u.get("name")].items() if k != "factor"}
+        assert {k: int(v) for k, v in base.attrib.items() if k != "factor"} == exps
+    by_name = {sv.get("name"): (i + 1, sv) for i, sv in enumerate(svs)}
+    assert {"u", "y", "velocity", "position", "arm_extension", "noise_std", "sensor_bias",
+            "seed"} <= set(by_name)
+    assert by_name["u"][1].get("causality") == "input"
+    assert by_name["u"][1].find("Real").get("unit") == "V"
+    assert by_name["y"][1].find("Real").get("unit") == "V"
+    assert by_name["velocity"][1].find("Real").get("unit") == "m/s"
+    assert by_name["position"][1].find("Real").get("unit") == "m"
+    assert by_name["arm_extension"][1].get("variability") == "tunable"
+    assert by_name["seed"][1].get("variability") == "fixed"
+    assert by_name["seed"][1].find("Integer") is not None
+    outputs = sorted(i for i, sv in by_name.values() if sv.get("causality") == "output")
+    ms = md.find("ModelStructure")
+    assert sorted(int(u.get("index")) for u in ms.find("Outputs")) == outputs
+    assert sorted(int(u.get("index")) for u in ms.find("InitialUnknowns")) == outputs
+    # start values: bit-exact PlantParameters defaults, arm_extension preset
+    defaults = PlantParameters()
+    for f in dataclasses.fields(PlantParameters):
+        if f.name in by_name and f.name != "arm_extension":
+            el = list(by_name[f.name][1])[0]
+            assert type(getattr(defaults, f.name))(el.get("start")) == getattr(defaults, f.name)
+    ext = float(by_name["arm_extension"][1].find("Real").get("start"))
+    preset = name.split("_", 1)[1] if "_" in name else None
+    assert ext == (PRESETS[preset] if preset else defaults.arm_extension)
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_documentation_page_lists_every_variable(fmu_dir, name):
+    with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+        html = z.read("documentation/index.html").decode("utf-8")
+    names = [sv.get("name") for sv in _md(fmu_dir / f"{name}.fmu").find("ModelVariables")]
+    for n in names:
+        assert f"<td>{n}</td>" in html
+
+
+def test_module_names_are_unique_per_fmu(fmu_dir):
+    """PythonFMU #228: FMUs in one process share Python modules by name."""
+    seen: dict = {}
+    for fmu in sorted(fmu_dir.glob("*.fmu")):
+        with zipfile.ZipFile(fmu) as z:
+            names = z.namelist()
+            slave = z.read("resources/slavemodule.txt").decode().strip()
+        top = {n.split("/")[1].removesuffix(".py") for n in names
+               if n.startswith("resources/") and n.count("/") >= 1}
+        top -= {"slavemodule.txt", "pythonfmu"}  # pythonfmu: the same 0.7.0 copy in all
+        assert slave == f"{fmu.stem}_slave"
+        for t in top:
+            assert t.startswith(fmu.stem + "_"), t
+            assert t not in seen, (t, fmu.name, seen.get(t))
+            seen[t] = fmu.name
+        # the project packages are bundled (no dependency on the checkout)
+        assert any(n.startswith(f"resources/{fmu.stem}_vendor/plant_models/") for n in names)
+
+
+def test_binary_is_patched_for_non_python_hosts(fmu_dir):
+    import subprocess
+    import shutil
+    import sys
+
+    pe = Path(sys.executable).parent / "patchelf"
+    if not pe.is_file() or shutil.which("gcc") is None:
+        pytest.skip("patchelf or gcc not available: FMUs work in Python hosts only")
+    with zipfile.ZipFile(fmu_dir / "CMMPlant_mid.fmu") as z:
+        z.extract("binaries/linux64/CMMPlant_mid.so", fmu_dir / "x")
+        assert "binaries/linux64/libCMMPlant_mid_pyload.so" in z.namelist()
+    so = fmu_dir / "x" / "binaries/linux64/CMMPlant_mid.so"
+    needed = subprocess.run([pe, "--print-needed", so], capture_output=True, text=True).stdout
+    rpath = subprocess.run([pe, "--print-rpath", so], capture_output=True, text=True).stdout
+    assert "libCMMPlant_mid_pyload.so" in needed.split()
+    assert rpath.strip() == "$ORIGIN"
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_validator_passes(fmu_dir, name):
+    from fmu_src.validate import validate_fmu_file
+
+    report = validate_fmu_file(fmu_dir / f"{name}.fmu")
+    assert report.ok, report.summary()
+    assert {c.name.split(" ")[0] for c in report.checks} >= {
+        "fmpy.validation.validate_fmu", "getFMUstate/setFMUstate:", "libcosim"}
+
+
+def test_validator_reports_a_broken_file(tmp_path):
+    from fmu_src.validate import validate_fmu_file
+
+    bad = tmp_path / "Broken.fmu"
+    bad.write_bytes(b"not a zip file")
+    report = validate_fmu_file(bad)
+    assert not report.ok
+    assert "FAIL" in report.summary()
+
+
+# ------------------------------------------------------------------ import rewriting
+def test_rewrite_imports_of_bundled_helpers():
+    src = ("from fmu_src import state_codec as _codec\nfrom fmu_src.fmi_base import A, B\n"
+           "    from fmu_src import fmi_base\n")
+    out = _rewrite_imports(src, "X_")
+    assert out == ("import X_state_codec as _codec\nfrom X_fmi_base import A, B\n"
+                   "    import X_fmi_base as fmi_base\n")
+    with pytest.raises(ValueError):
+        _rewrite_imports("import fmu_src.build\n", "X_")
+
+
+# ------------------------------------------------------------------ variable table
+def test_varspec_validation_names_the_problem():
+    with pytest.raises(ValueError, match="needs a unit"):
+        VarSpec("x", "Real", "output", "continuous", "d")
+    with pytest.raises(ValueError, match="fixed or tunable"):
+        VarSpec("p", "Real", "parameter", "continuous", "d", start=1.0, unit="1")
+    with pytest.raises(ValueError, match="needs a start"):
+        VarSpec("p", "Real", "parameter", "fixed", "d", unit="1")
+    with pytest.raises(ValueError, match="description"):
+        VarSpec("p", "Real", "input", "continuous", "", start=0.0, unit="V")
+    v = VarSpec("p", "Real", "parameter", "fixed", "d", start=0.5, unit="1", min=0.0, max=1.0)
+    with pytest.raises(ValueError, match=r"p must be <= 1.0, got 1.5"):
+        v.check_value(1.5)
+    with pytest.raises(ValueError, match="finite"):
+        v.check_value(math.nan)
+
+
+def test_fmu_spec_json_round_trip_is_exact():
+    spec = fmu_specs(8)[0]
+    back = FmuSpec.from_json(spec.to_json())
+    assert back == spec
+    assert back.fingerprint == spec.fingerprint and back.guid == spec.guid
+
+
+# ------------------------------------------------------------------ state codec
+def _sample_state() -> dict:
+    rng = np.random.default_rng(3)
+    return {
+        "f": 0.1, "neg0": -0.0, "inf": math.inf, "nan": math.nan, "tiny": 5e-324,
+        "big": 2 ** 130 + 7, "neg": -12, "flag": True, "none": None, "s": "ü-text",
+        "a64": rng.standard_normal((3, 4)), "a32": rng.standard_normal(5).astype(np.float32),
+        "ai": np.arange(6, dtype=np.int64).reshape(2, 3), "ab": np.array([True, False]),
+        "empty": np.zeros((0, 3)), "fortran": np.asfortranarray(rng.standard_normal((2, 3))),
+        "np_scalars": [np.float64(1.5), np.int64(-3), np.bool_(True), np.float32(0.25)],
+        "nested": {"deep": {"x": (1, 2.5, "z")}},
+    }
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return (isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
+                and a.tobytes() == np.ascontiguousarray(b).tobytes()
+                and np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes())
+    if isinstance(a, np.generic):
+        return type(a) is type(b) and a.tobytes() == b.tobytes()
+    if isinstance(a, float):
+        return isinstance(b, float) and struct.pack("<d", a) == struct.pack("<d", b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
+    return type(a) is type(b) and a == b
+
+
+def test_codec_round_trip_is_bit_exact_and_deterministic():
+    st = _sample_state()
+    raw = state_codec.encode_state(st, "M", "fp")
+    assert raw == state_codec.encode_state(_sample_state(), "M", "fp")
+    back = state_codec.decode_state(raw, "M", "fp")
+    for k in st:
+        if k == "fortran":
+            assert np.array_equal(back[k], st[k]) and back[k].dtype == st[k].dtype
+        else:
+            assert _same(st[k], back[k]), k
+    assert back["a64"].flags.writeable and back["a64"].flags.owndata
+    assert b"pickle" not in raw and raw.startswith(state_codec.MAGIC)
+
+
+def test_codec_rejects_foreign_corrupted_and_unsupported():
+    raw = state_codec.encode_state({"x": np.arange(3.0)}, "M", "fp")
+    with pytest.raises(state_codec.StateCodecError, match="belongs to model 'M'"):
+        state_codec.decode_state(raw, "N", "fp")
+    with pytest.raises(state_codec.StateCodecError, match="fingerprint"):
+        state_codec.decode_state(raw, "M", "other")
+    for i in (0, 9, len(raw) // 2, len(raw) - 1):
+        bad = bytearray(raw)
+        bad[i] ^= 0x01
+        with pytest.raises(state_codec.StateCodecError):
+            state_codec.decode_state(bytes(bad), "M", "fp")
+    for n in (0, 5, len(raw) - 1):
+        with pytest.raises(state_codec.StateCodecError):
+            state_codec.decode_state(raw[:n], "M", "fp")
+    with pytest.raises(state_codec.StateCodecError, match="object"):
+        state_codec.encode_state({"o": np.array([object()])}, "M", "fp")
+    with pytest.raises(state_codec.StateCodecError, match="dict key"):
+        state_codec.encode_state({"d": {1: 2}}, "M", "fp")
+    with pytest.raises(state_codec.StateCodecError, match="not serializable"):
+        state_codec.encode_state({"s": {1, 2}}, "M", "fp")
