@@ -79,7 +79,7 @@ FloatArray = NDArray[np.float64]
 
 def _all_finite(arr: FloatArray) -> bool:
     # one reduction instead of an elementwise isfinite; an overflowing sum falls back to the exact test
-    return math.isfinite(float(arr.sum())) or bool(np.isfinite(arr).all())
+    return math.isfinite(sum(arr.ravel().tolist())) or bool(np.isfinite(arr).all())
 
 
 def _finite_vector(name: str, value: ArrayLike, length: int | None = None) -> FloatArray:
@@ -324,10 +324,9 @@ class KalmanFilter:
         # Exact structure flags of P for the dead-beat fast path (no approximation):
         # _p_zero: P == 0; _p_e1: P == P[0,0] e_1 e_1^T (and C = e_1).
         P = self.P
-        self._p_zero = not P.any()
-        rest = P.copy()
-        rest[0, 0] = 0.0
-        self._p_e1 = self._c_is_e1 and not self._p_zero and not rest.any()
+        nnz = np.count_nonzero(P)
+        self._p_zero = nnz == 0
+        self._p_e1 = self._c_is_e1 and nnz == 1 and P[0, 0] != 0.0
 
     def set_model(self, A: ArrayLike, B: ArrayLike, C: ArrayLike, noise_var: float = 1.0,
                   meas_var: float = 0.0) -> None:
@@ -508,19 +507,14 @@ class KalmanFilter:
             p_reset = _finite_scalar("p_reset", p_reset)
             if p_reset < 0.0:
                 raise ValueError(f"p_reset must be >= 0, got {p_reset}")
-        a = -self.A[:, 0]
-        b = self.B
-        # yy[m] = y(k-m), uu[m] = u(k-m) (uu[0] unused)
-        yy = y[::-1][:n]
-        uu = np.concatenate(([0.0], u[::-1][: n - 1]))
         x = np.empty(n)
-        x[0] = yy[0]
-        for j in range(2, n + 1):
-            acc = 0.0
-            for i in range(j, n + 1):
-                m = i + 1 - j  # sample k - m = k + j - 1 - i
-                acc += -a[i - 1] * yy[m] + b[i - 1] * uu[m]
-            x[j - 1] = acc
+        x[0] = y[-1]
+        if n > 1:
+            # x_j(k) = sum_{m=1}^{n+1-j} (-a_{m+j-1} y(k-m) + b_{m+j-2} u(k-m)), j = 2..n
+            yw = y[-2:-n - 1:-1] if y.shape[0] > n else y[-2::-1]      # y(k-1), ..., y(k-n+1)
+            uw = u[:-n:-1] if u.shape[0] >= n else u[::-1]            # u(k-1), ..., u(k-n+1)
+            x[1:] = (np.correlate(self.A[1:, 0], yw, "full")[n - 2:]
+                     + np.correlate(self.B[1:], uw, "full")[n - 2:])
         self.x = x
         self.P = np.zeros((n, n)) if p_reset is None else p_reset * np.eye(n)
         self._classify_P()
