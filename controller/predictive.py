@@ -64,6 +64,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.lapack import dgeev as _dgeev
 
 __all__ = [
     "arx_to_observer_ss",
@@ -648,7 +649,12 @@ class PredictiveLaw:
 
     def closed_loop_poles(self) -> NDArray[np.complex128]:
         """Eigenvalues of ``A - B Kx`` (model with the law as state feedback, ``u_s = 0``)."""
-        return np.linalg.eigvals(self.A - np.outer(self.B, self.Kx))
+        M = self.A - np.outer(self.B, self.Kx)
+        # LAPACK dgeev directly (about half the overhead of numpy.linalg.eigvals at n = 8)
+        wr, wi, _, _, info = _dgeev(M, compute_vl=0, compute_vr=0)
+        if info != 0:  # pragma: no cover - LAPACK failure, use numpy's driver
+            return np.linalg.eigvals(M)
+        return wr + 1j * wi
 
     def is_stable(self, margin: float = 1.0) -> bool:
         """True if all closed-loop poles satisfy ``|p| < margin`` (``margin > 0``)."""
