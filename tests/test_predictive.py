@@ -135,6 +135,9 @@ def test_rebuild_from_history_is_exact(n):
     ref = arx_sim(a, b, y[: k + 1], u[:k], u_future)
     np.testing.assert_allclose(predict_outputs(A, B, C, kf.x, u_future), ref, rtol=1e-10, atol=1e-10)
     assert np.all(kf.P == 0.0)
+    x_long = kf.x.copy()
+    kf.rebuild_from_history(y[k - n + 1: k + 1], u[k - n + 1: k])     # exactly n and n-1 samples
+    np.testing.assert_array_equal(kf.x, x_long)
     # and continuing to filter from the rebuilt state stays on the ARX predictor
     kf.predict(u[k])
     pred = arx_sim(a, b, y[: k + 1], u[:k], [u[k]])[0]
