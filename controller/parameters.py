@@ -187,11 +187,12 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "newer window N_2 of the residual variance F-test (eqs. 12-13)"),
     _S("change_f_alpha", float, 2.73, 0.0, None, "",
        "threshold F_alpha of the variance ratio f = S_2^2/S_1^2", min_inclusive=False),
-    _S("cusum_delta", float, 0.1, 0.0, None, "V",
-       "monitored shift Delta of the residual mean (CUSUM, eq. 14, b = Delta/2)",
-       min_inclusive=False),
-    _S("cusum_h", float, 1.0, 0.0, None, "V",
-       "CUSUM decision interval h (alarm if S_H > h or S_L > h)", min_inclusive=False),
+    _S("cusum_delta", float, 0.1, 0.0, None, "sigma",
+       "monitored shift Delta of the residual mean, in residual standard deviations "
+       "(CUSUM eq. 14 on the standardised residual, b = Delta/2)", min_inclusive=False),
+    _S("cusum_h", float, 50.0, 0.0, None, "sigma",
+       "CUSUM decision interval h in residual standard deviations (alarm if S_H > h or "
+       "S_L > h; 50: in-control ARL ~1.6e4 samples for Delta = 0.1)", min_inclusive=False),
     _S("smoothing", float, 0.95, 0.0, 1.0, "",
        "trade-off coefficient a_s of the reference smoothing rule, eq. (15)",
        min_inclusive=False),
@@ -235,6 +236,11 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("transient_error_ratio", float, 0.5, 0.0, None, "",
        "transient ends when the windowed 2-step prediction error energy is below "
        "this fraction of the output energy", min_inclusive=False),
+    _S("correction_limit", float, 10.0, 0.0, None, "V",
+       "bound on |u_c|; a run of saturated corrections sends the controller to mode 0",
+       min_inclusive=False),
+    _S("correction_run", int, 20, 1, 1000000, "sample",
+       "consecutive samples with |u_c| at correction_limit that count as divergence"),
     _S("stability_margin", float, 0.995, 0.0, 1.0, "",
        "largest allowed closed-loop pole modulus of model + law", min_inclusive=False),
 )
@@ -297,6 +303,8 @@ class ControllerParameters:
     transient_min_samples: int = _default("transient_min_samples")
     transient_max_samples: int = _default("transient_max_samples")
     transient_error_ratio: float = _default("transient_error_ratio")
+    correction_limit: float = _default("correction_limit")
+    correction_run: int = _default("correction_run")
     stability_margin: float = _default("stability_margin")
 
     def __post_init__(self) -> None:

@@ -1,37 +1,545 @@
-"""Supervisory adaptive controller (skeleton: API and output names only).
+"""The supervisory adaptive controller (paper sections 2.2, 2.3 and 3.2).
 
-The full implementation replaces this skeleton; ``step`` raises
-``NotImplementedError`` until then.
+Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
+
+1. **Measurement mean** (eq. 11, or its exponentially weighted variant):
+   ``M(t)`` from ``y`` alone; the modelling and the state estimation use
+   ``y_c = y - M`` (``supervise_mean``).
+2. **Events and direction**: a change of ``direction`` or of ``u_ref`` is a
+   move event (it opens the estimation window); a reversal of the travel
+   direction (``DirectionChange``) is a known abrupt change.
+3. **Reference rule** (eq. 15): ``u_s(t) = u_s(t-1) + a_s (u_ref(t) - u_s(t-1))``.
+4. **Model in use**: order ``k`` accepted by the order selector (F-tests and
+   the ``N_f`` rule), coefficients from the DDS identifier.  With
+   ``increment_model`` the identifier models ``y`` on the input increments
+   ``du(t) = u(t) - u(t-1)`` (the accelerometer sees no constant command:
+   ``B(1) = 0``); the model ``A(q) y = B'(q) du`` is used for control as the
+   plain ARX model ``A(q) y = B'(q) (1 - q^-1) u`` of order ``k + 1`` (``a``
+   padded with a zero), so a constant correction has exactly no modelled
+   effect and the law cannot drift.
+5. **State estimate**: Kalman filter of :mod:`controller.predictive` (output
+   noise form: ARX equation error on the first state, ``Q = s2 e1 e1^T``,
+   ``R = 0``; ``s2`` from the identifier's loss, ``s2 = (1 - lambda) J_k``).
+   Whenever the model in use changes the state is rebuilt exactly from the
+   last ``n`` outputs and inputs (the filter of an exact ARX model is
+   dead-beat); on an abrupt change ``P = kalman_reset * I`` (paper 3.2).
+6. **Predictive law** (eq. 10, or GPC with ``control_horizon > 1``) with the
+   reference ``u_s`` in the free response, weight absolute or relative to the
+   model's gain; ``u = sat(u_s + u_c)`` in ``[u_min, u_max]``.
+7. **Supervision**:
+
+   * estimation runs only inside the estimation window after a move event
+     (``estimation_window``; 0 = always) and while the data are identifiable
+     (``supervise_identifiability``: information matrix positive definite and
+     informative, :class:`controller.monitors.IdentifiabilityMonitor`).  When
+     estimation stops, the estimator's information (factorisation, order
+     sums) is saved; when it resumes, it is restored with the current data
+     history, so the samples in between (closed-loop data without
+     information) never enter the model.  The model in use is held.
+   * abrupt changes (``supervise_change``): residual variance F-test (eqs.
+     12-13), CUSUM (eq. 14) on the standardised residual of the highest
+     order, and the ``direction`` input.  Reaction: Kalman covariance reset
+     and the transient mode.
+   * direction memory (``direction_memory``): the estimator and order state
+     of each travel direction is kept; on a reversal the one of the new
+     direction is restored (if that direction was seen before).  A restored
+     model that was in control before does not need a transient.
+   * transient mode (``supervise_transient``, ``mode = 0``): ``u = u_s`` only.
+     Entered at start-up, on a detected abrupt change, on a reversal without
+     a stored model, and when the stability check of a new model fails.  It
+     ends when (a) at least ``transient_min_samples`` samples have passed,
+     (b) the exponentially weighted energy (memory 32 samples) of the
+     two-step prediction error ``y(t) - y_pred2(t-2)`` is below
+     ``transient_error_ratio`` times that of ``y_c`` (and ``y_c`` carries
+     more than the noise floor: 16 times the prior information), and (c) the
+     closed loop of model and law is stable with margin
+     ``stability_margin``; or after ``transient_max_samples`` if (c) holds.
+   * stability check: each time the law is rebuilt, the eigenvalues of
+     model + law (``PredictiveLaw.is_stable``); a failure keeps (or sends)
+     the controller in mode 0 with ``u_c = 0``.
+
+Step outputs (dict keyed by the FMU output names, :data:`OUTPUT_NAMES`):
+
+=================  =========================  ===============================
+key                type / shape               meaning
+=================  =========================  ===============================
+``u``              float (V)                  command ``sat(u_s + u_c)``
+``u_s``            float (V)                  reference after eq. (15)
+``u_c``            float (V)                  control command (``u - u_s``)
+``order``          int                        accepted model order in use
+``order_test``     int                        order the F-tests indicate now
+``a``              ndarray (n_max,)           ``a[i]`` = the contract's
+                                              ``a[i+1]``, 0 beyond the order
+``b``              ndarray (n_max,)           ``b[i]`` = ``b[i]`` (on ``du``
+                                              with ``increment_model``)
+``loss``           ndarray (n_max,)           ``loss[i]`` = windowed RSS
+                                              ``R_{i+1}(t, N)`` (V^2)
+``residual``       float (V)                  a-priori residual, order n_max
+``y_pred2``        float (V)                  ``yhat(t+2|t)`` (mean included)
+``noise_mean``     float (V)                  measurement mean (0 if off)
+``identifiable``   bool                       identifiability holds
+``estimating``     bool                       estimation running
+``abrupt_change``  bool                       change detected / signalled
+``variance_ratio`` float                      F-test statistic f (eq. 13)
+``cusum_high``     float                      S_H (eq. 14, standardised)
+``cusum_low``      float                      S_L (eq. 14, standardised)
+``mode``           int                        0 transient, 1 adaptive
+=================  =========================  ===============================
+
+The arrays are fresh copies (safe to keep).
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
+from controller.change import Cusum, DirectionChange, ReferenceSmoother, VarianceChangeDetector
+from controller.identification import DDSIdentifier
+from controller.monitors import CumulativeMean, ExponentialMean, IdentifiabilityMonitor
+from controller.order import OrderSelector
 from controller.parameters import ControllerParameters
+from controller.predictive import KalmanFilter, PredictiveLaw, arx_to_observer_ss
+
+__all__ = ["SupervisoryAdaptiveController", "OUTPUT_NAMES", "ARRAY_OUTPUTS"]
 
 #: Names of the entries of the dict returned by ``step`` (FMU outputs).
-#: ``a``, ``b``, ``loss`` are arrays of length ``n_max``: ``a[i]`` is the
-#: contract's ``a[i+1]``, ``b[i]`` is ``b[i]``, ``loss[i]`` is ``loss[i+1]``.
 OUTPUT_NAMES: tuple[str, ...] = (
     "u", "u_s", "u_c", "order", "order_test", "a", "b", "loss", "residual",
     "y_pred2", "noise_mean", "identifiable", "estimating", "abrupt_change",
     "variance_ratio", "cusum_high", "cusum_low", "mode",
 )
+#: Outputs that are arrays of length ``n_max``.
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
+
+_STATE_VERSION = "SupervisoryAdaptiveController-state-1"
+#: Memory (samples) of the energies of the transient-end test.
+_TEST_MEMORY = 32.0
+#: Samples of the residual standard deviation estimate used by the CUSUM scale.
+_SCALE_MEMORY = 200.0
 
 
 class SupervisoryAdaptiveController:
-    """Supervisory adaptive vibration controller (skeleton)."""
+    """Supervisory adaptive vibration controller (see the module docstring).
+
+    Parameters
+    ----------
+    params : ControllerParameters, optional
+        Parameters; if omitted they are built from ``**parameters`` (the FMU
+        parameter names).  If both are given, ``parameters`` override.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Invalid parameters (the message names the parameter, the value and
+        the allowed range).
+    """
 
     def __init__(self, params: ControllerParameters | None = None, **parameters: Any) -> None:
         if params is None:
-            params = ControllerParameters(**parameters)
+            params = ControllerParameters.from_mapping(parameters)
         elif parameters:
             params = params.replace(**parameters)
-        self.params = params
+        if not isinstance(params, ControllerParameters):
+            raise TypeError(f"params must be a ControllerParameters, got {type(params).__name__}")
+        self.params = p = params
+        self._n = p.n_max
+        self._lam = p.forgetting
+        self.ident = DDSIdentifier(p.n_max, p.forgetting, p.info_init)
+        self.order_sel = OrderSelector(
+            n_max=p.n_max, n_init=p.n_init, order_window=p.order_window,
+            order_confidence=p.order_confidence,
+            order_persistence=p.order_persistence if p.supervise_order else 1)
+        self.mean = (CumulativeMean() if p.noise_mean_forgetting >= 1.0
+                     else ExponentialMean(p.noise_mean_forgetting))
+        self.ident_mon = IdentifiabilityMonitor(info_init=p.info_init)
+        self.var_det = VarianceChangeDetector(p.change_window_1, p.change_window_2, p.change_f_alpha)
+        self.cusum = Cusum(p.cusum_delta, p.cusum_h)
+        self.dir_change = DirectionChange()
+        self.smoother = ReferenceSmoother(p.smoothing)
+        nk = p.n_max + 1  # state dimension of the largest model in use
+        self.kf = KalmanFilter(1, p_init=p.kalman_reset)
+        self._law: PredictiveLaw | None = None
+        # histories (newest last) of y_c and applied u, for the state rebuild
+        self._hlen = nk + 2
+        self._yh = [0.0] * self._hlen
+        self._uh = [0.0] * self._hlen
+        self._t = -1
+        self._u_prev = 0.0          # u(t-1) applied
+        self._u_ref_prev = 0.0
+        self._dir_prev = 0
+        self._since_event = 10 ** 9  # samples since the last move event
+        self._est_saved: dict[str, Any] | None = None   # estimator snapshot while frozen
+        self._estimating = False
+        self._identifiable = False
+        self._mem: dict[str, dict[str, Any]] = {}      # per-direction memory ("+1", "-1")
+        self._dir_key = ""           # direction whose data the estimator holds
+        # model in use
+        self._order = p.n_init
+        self._a = np.zeros(p.n_max)
+        self._b = np.zeros(p.n_max)
+        self._model_ok = False       # the model in use passed the stability check
+        self._model_validated = False  # the model in use has been in control (mode 1)
+        # transient-mode bookkeeping
+        self._mode = 0
+        self._since_change = 0
+        self._e2 = 0.0               # EW energy of the 2-step prediction error
+        self._ey = 0.0               # EW energy of y_c
+        self._pred = [0.0, 0.0]      # [yhat(t+1|t-1), yhat(t+2|t)] after a step
+        self._res_var = 0.0          # EW variance of the residual (CUSUM scale)
+        self._res_count = 0
+        self._abrupt = False
+        self._sat_run = 0            # consecutive samples with |u_c| at correction_limit
+        self._noise_mean = 0.0
+        self._residual = 0.0
+        self._u_s = 0.0
+        self._u_c = 0.0
 
+    # ------------------------------------------------------------------ helpers
+    def _estimator_state(self) -> dict[str, Any]:
+        """Snapshot of the estimation (identifier + order selector), data history excluded."""
+        return {"ident": self.ident.get_state(), "order": self.order_sel.get_state()}
+
+    def _restore_estimator(self, snap: dict[str, Any]) -> None:
+        """Restore an estimator snapshot, keeping the current data history."""
+        cur = self.ident.get_state()
+        st = dict(snap["ident"])
+        for key in ("phi", "phi_last", "t"):
+            st[key] = cur[key]
+        self.ident.set_state(st)
+        self.order_sel.set_state(snap["order"])
+
+    def _set_model(self, order: int) -> None:
+        """Take the identifier's estimate of ``order`` as the model in use."""
+        a, b = self.ident.theta(order)
+        self._set_model_coeffs(order, a, b)
+
+    def _set_model_coeffs(self, order: int, a: np.ndarray, b: np.ndarray) -> None:
+        """Make ARX(order) ``(a, b)`` the model in use; rebuild Kalman state and law."""
+        p = self.params
+        self._order = order
+        self._a[:] = 0.0
+        self._b[:] = 0.0
+        self._a[:order] = a
+        self._b[:order] = b
+        if p.increment_model:
+            # A(q) y = B'(q) (1 - q^-1) u : order k + 1, a padded with 0
+            a_u = np.concatenate((a, [0.0]))
+            b_u = np.concatenate((b, [0.0])) - np.concatenate(([0.0], b))
+        else:
+            a_u, b_u = a, b
+        A, B, C = arx_to_observer_ss(a_u, b_u)
+        n = A.shape[0]
+        s2 = max((1.0 - self._lam) * self.ident.loss(order), 1e-12)
+        self.kf.set_model(A, B, C, noise_var=s2)
+        self.kf.rebuild_from_history(self._yh[-n:], self._uh[-(n - 1):] if n > 1 else [0.0])
+        try:
+            law = PredictiveLaw(A, B, C, p.horizon, p.control_weight, p.control_horizon,
+                                p.relative_weight)
+            ok = law.is_stable(p.stability_margin) and bool(np.any(law.g))
+        except ValueError:
+            law, ok = None, False
+        self._law = law if ok else None
+        self._model_ok = ok
+        self._model_validated = False
+
+    def _enter_transient(self) -> None:
+        if self.params.supervise_transient:
+            self._mode = 0
+            self._since_change = 0
+            self._e2 = 0.0
+            self._ey = 0.0
+
+    # ------------------------------------------------------------------- step
     def step(self, y: float, u_ref: float, direction: int) -> dict[str, Any]:
-        """One sample: see the full implementation's docstring."""
-        raise NotImplementedError("SupervisoryAdaptiveController.step: skeleton only")
+        """Process one sample and return the command and all outputs.
+
+        Parameters
+        ----------
+        y : float
+            Measured vibration ``y(t)`` (V).
+        u_ref : float
+            Reference command ``u_ref(t)`` of the motion program (V).
+        direction : int
+            Direction of travel (+1, -1, 0 at rest).
+
+        Returns
+        -------
+        dict
+            See :data:`OUTPUT_NAMES` and the module docstring (shapes, units).
+            ``u`` is applied over the next sample interval.
+
+        Raises
+        ------
+        ValueError
+            Non-finite ``y`` or ``u_ref``, or ``direction`` not in {-1, 0, 1}
+            (the state is left unchanged).
+        """
+        if not (math.isfinite(y) and math.isfinite(u_ref)):
+            raise ValueError(f"y and u_ref must be finite, got y={y!r}, u_ref={u_ref!r}")
+        if isinstance(direction, bool) or direction not in (-1, 0, 1):
+            raise ValueError(f"direction must be -1, 0 or 1, got {direction!r}")
+        p = self.params
+        y = float(y)
+        u_ref = float(u_ref)
+        direction = int(direction)
+        self._t += 1
+
+        # 1. measurement mean (eq. 11)
+        m = self.mean.update(y)
+        if p.supervise_mean:
+            self._noise_mean = m
+            yc = y - m
+        else:
+            self._noise_mean = 0.0
+            yc = y
+        self._yh.append(yc)
+        del self._yh[0]
+
+        # 2. events, direction
+        reversal = self.dir_change.update(direction)
+        if direction != self._dir_prev or u_ref != self._u_ref_prev:
+            self._since_event = 0
+        else:
+            self._since_event += 1
+        self._dir_prev = direction
+        self._u_ref_prev = u_ref
+        abrupt = False
+        restored = False
+        if reversal and (p.direction_memory or p.supervise_change):
+            new_key = str(direction)
+            if p.direction_memory:
+                # keep what was learned for the old direction, start from the new one's
+                snap = self._est_saved if self._est_saved is not None else self._estimator_state()
+                self._mem[self._dir_key] = {"est": snap, "a": self._a.copy(), "b": self._b.copy(),
+                                            "order": self._order,
+                                            "validated": self._model_validated}
+                if new_key in self._mem:
+                    mem = self._mem[new_key]
+                    if self._est_saved is not None:
+                        self._est_saved = mem["est"]
+                    else:
+                        self._restore_estimator(mem["est"])
+                    restored = True
+            self._dir_key = new_key
+            if p.supervise_change:
+                abrupt = True
+        elif direction != 0 and self._dir_key == "":
+            self._dir_key = str(direction)
+
+        # 3. reference rule (eq. 15)
+        u_s = self.smoother.update(u_ref)
+
+        # 4a. estimation on/off: window after move events, identifiability
+        in_window = p.estimation_window == 0 or self._since_event < p.estimation_window
+        if p.supervise_identifiability:
+            self.ident_mon.update(self.ident.pivots[: 2 * self._order], self.ident.positive_definite)
+            self._identifiable = self.ident_mon.identifiable
+            ident_ok = self.ident_mon.estimating
+        else:
+            self._identifiable = self.ident.positive_definite
+            ident_ok = True
+        want = in_window and ident_ok
+        if want and not self._estimating:
+            if self._est_saved is not None:
+                self._restore_estimator(self._est_saved)
+                self._est_saved = None
+            self._estimating = True
+        elif not want and self._estimating:
+            self._est_saved = self._estimator_state()
+            self._estimating = False
+
+        # 4b. residual of the highest order (a priori, from the last update) and change tests
+        res = float(self.ident.residual)
+        self._residual = res
+        if p.supervise_change and self._estimating:
+            # standardised residual for the CUSUM: EW variance estimate
+            self._res_count += 1
+            g = max(1.0 / self._res_count, 1.0 / _SCALE_MEMORY)
+            self._res_var += g * (res * res - self._res_var)
+            if self._res_var > 0.0:
+                self.cusum.set_scale(math.sqrt(self._res_var))
+            f_alarm = self.var_det.update(res)
+            c_alarm = self.cusum.update(res) if self._res_count > _SCALE_MEMORY else False
+            if (f_alarm or c_alarm) and self._mode == 1:
+                abrupt = True
+        self._abrupt = abrupt
+        if abrupt:
+            self.kf.reset_covariance(p.kalman_reset)
+
+        # 4c. model in use
+        if restored:
+            mem = self._mem[str(direction)]
+            if self._estimating:
+                self._set_model(self.order_sel.order)
+            else:
+                self._set_model_coeffs(int(mem["order"]), mem["a"][: mem["order"]],
+                                       mem["b"][: mem["order"]])
+            if mem["validated"] and self._model_ok:
+                # a model that was in control before: no transient needed
+                self._mode = 1
+                self._model_validated = True
+            else:
+                self._enter_transient()
+        else:
+            if abrupt:
+                self._enter_transient()
+            if self._estimating or self._t == 0:
+                self._set_model(self.order_sel.order)
+        if abrupt:
+            # paper 3.2: P(s) = P_s * I on an abrupt change
+            self.kf.reset_covariance(p.kalman_reset)
+
+        # 5. state estimate x(t|t)
+        self.kf.update(yc)
+        x = self.kf.x
+
+        # 6. predictive law
+        law = self._law
+        u_c = 0.0
+        if p.enable_control and law is not None and (self._mode == 1 or not p.supervise_transient):
+            u_c = law.control(x, u_s)
+            lim = p.correction_limit
+            if abs(u_c) >= lim:
+                u_c = lim if u_c > 0 else -lim
+                self._sat_run += 1
+            else:
+                self._sat_run = 0
+        u = min(max(u_s + u_c, p.u_min), p.u_max)
+        u_c = u - u_s
+        if self._sat_run >= p.correction_run and p.supervise_transient:
+            # divergence: the correction stays at its bound; back to the transient mode
+            self._sat_run = 0
+            self._enter_transient()
+
+        # two-step prediction yhat(t+2|t) with u(t+1) = u(t); energies of the transient test
+        e2 = yc - self._pred[0]           # y(t) - yhat(t|t-2)
+        kfA, kfB, kfC = self.kf.A, self.kf.B, self.kf.C
+        x1 = kfA @ x + kfB * u
+        y2 = float(kfC @ (kfA @ x1 + kfB * u))
+        self._pred[0] = self._pred[1]
+        self._pred[1] = y2
+        g = 1.0 / _TEST_MEMORY
+        self._e2 += g * (e2 * e2 - self._e2)
+        self._ey += g * (yc * yc - self._ey)
+
+        # 7. transient mode end test
+        if self._mode == 0:
+            self._since_change += 1
+            if not p.supervise_transient:
+                self._mode = 1
+            elif self._model_ok and self._since_change >= p.transient_min_samples:
+                good = self._ey > 0.0 and self._e2 < p.transient_error_ratio * self._ey
+                if good or (p.transient_max_samples and self._since_change >= p.transient_max_samples):
+                    self._mode = 1
+        elif not self._model_ok and p.supervise_transient:
+            self._enter_transient()
+        if self._mode == 1 and self._model_ok:
+            self._model_validated = True
+
+        # 8. estimation with the applied input
+        du = u - self._u_prev
+        if self._estimating:
+            self.ident.update(yc, du if p.increment_model else u)
+            self.order_sel.update(self.ident.loss_increments)
+        else:
+            self.ident.update(yc, du if p.increment_model else u)
+        self.kf.predict(u)
+        self._uh.append(u)
+        del self._uh[0]
+        self._u_prev = u
+        self._u_s = u_s
+        self._u_c = u_c
+
+        return {
+            "u": u, "u_s": u_s, "u_c": u_c,
+            "order": self._order, "order_test": self.order_sel.order_test,
+            "a": self._a.copy(), "b": self._b.copy(), "loss": self.order_sel.window_losses,
+            "residual": res, "y_pred2": y2 + self._noise_mean, "noise_mean": self._noise_mean,
+            "identifiable": bool(self._identifiable), "estimating": bool(self._estimating),
+            "abrupt_change": bool(abrupt), "variance_ratio": float(self.var_det.statistic),
+            "cusum_high": float(self.cusum.high), "cusum_low": float(self.cusum.low),
+            "mode": int(self._mode),
+        }
+
+    # ------------------------------------------------------------------ state
+    _SCALARS: tuple[str, ...] = (
+        "_t", "_u_prev", "_u_ref_prev", "_dir_prev", "_since_event", "_estimating",
+        "_identifiable", "_dir_key", "_order", "_model_ok", "_model_validated", "_mode",
+        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run",
+        "_noise_mean", "_residual", "_u_s", "_u_c",
+    )
+    _PARTS: tuple[str, ...] = ("ident", "order_sel", "mean", "ident_mon", "var_det", "cusum",
+                               "dir_change", "smoother", "kf")
+
+    def get_state(self) -> dict[str, Any]:
+        """Complete state: nested dict of copies (numpy arrays, floats, ints, bools, str, None).
+
+        Restoring it with :meth:`set_state` (on any instance) continues
+        bit-identically; the parameters are part of the state.
+        """
+        import copy
+
+        st: dict[str, Any] = {"version": _STATE_VERSION, "params": self.params.as_dict()}
+        for name in self._PARTS:
+            st[name] = copy.deepcopy(getattr(self, name).get_state())
+        for name in self._SCALARS:
+            st[name[1:]] = getattr(self, name)
+        st["yh"] = np.array(self._yh)
+        st["uh"] = np.array(self._uh)
+        st["pred"] = np.array(self._pred)
+        st["a"] = self._a.copy()
+        st["b"] = self._b.copy()
+        st["est_saved"] = copy.deepcopy(self._est_saved)
+        st["mem"] = copy.deepcopy(self._mem)
+        return st
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` (parameters included).
+
+        Raises
+        ------
+        ValueError
+            Not a state of this controller (version or keys missing, wrong
+            shapes); the instance is left unchanged in that case.
+        """
+        import copy
+
+        if not isinstance(state, dict) or state.get("version") != _STATE_VERSION:
+            raise ValueError(f"state must be a dict with version {_STATE_VERSION!r}, "
+                             f"got {type(state).__name__} "
+                             f"{state.get('version') if isinstance(state, dict) else ''!r}")
+        missing = ({"params", "yh", "uh", "pred", "a", "b", "est_saved", "mem"}
+                   | set(self._PARTS) | {n[1:] for n in self._SCALARS}) - set(state)
+        if missing:
+            raise ValueError(f"state is missing keys {sorted(missing)}")
+        params = ControllerParameters.from_mapping(state["params"])
+        new = SupervisoryAdaptiveController(params)
+        for name in self._PARTS:
+            getattr(new, name).set_state(copy.deepcopy(state[name]))
+        for name in self._SCALARS:
+            setattr(new, name, state[name[1:]])
+        yh = np.asarray(state["yh"], dtype=float)
+        uh = np.asarray(state["uh"], dtype=float)
+        if yh.shape != (new._hlen,) or uh.shape != (new._hlen,):
+            raise ValueError(f"state yh/uh must have shape ({new._hlen},), got {yh.shape}, {uh.shape}")
+        new._yh = [float(v) for v in yh]
+        new._uh = [float(v) for v in uh]
+        new._pred = [float(v) for v in np.asarray(state["pred"], dtype=float)]
+        a = np.asarray(state["a"], dtype=float)
+        b = np.asarray(state["b"], dtype=float)
+        if a.shape != (params.n_max,) or b.shape != (params.n_max,):
+            raise ValueError(f"state a/b must have shape ({params.n_max},), got {a.shape}, {b.shape}")
+        new._a = a.copy()
+        new._b = b.copy()
+        new._est_saved = copy.deepcopy(state["est_saved"])
+        new._mem = copy.deepcopy(state["mem"])
+        # the law is a deterministic function of the model in use (kf.A, kf.B, kf.C)
+        new._law = None
+        if new._model_ok and new.kf.has_model:
+            new._law = PredictiveLaw(new.kf.A, new.kf.B, new.kf.C, params.horizon,
+                                     params.control_weight, params.control_horizon,
+                                     params.relative_weight)
+        self.__dict__.clear()
+        self.__dict__.update(new.__dict__)

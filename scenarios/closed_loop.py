@@ -1,0 +1,172 @@
+"""Python closed loop of the controller and the plant model (no FMI).
+
+The same experiment as the ``table2`` scenario, with the Python classes
+instead of the FMUs, for development, tests and parameter studies.
+
+Timing (as in co-simulation, CONTRACT.md "Timing"): at sample k the
+controller gets ``y(k)``, ``u_ref(k)``, ``direction(k)`` and returns
+``u(k)``, which the plant applies over ``[t_k, t_k + h)``.  "Without control"
+is the plant driven by ``u = u_ref`` directly.
+
+Warm-up cycles
+--------------
+A motion program can be repeated (``cycles``); the events measured are those
+of the *last* cycle, and the uncontrolled run uses the same repeated program
+and plant seed, so both see exactly the same motion and noise sequence.
+``cycles = 1`` is a cold start: the controller meets the first start(+X)
+with no model at all.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from plant_models import CMMPlant, PlantParameters
+from scenarios.metrics import EVENT_NAMES, compare_runs
+from scenarios.motion import MotionProgram
+
+__all__ = ["repeat_program", "run_open_loop", "run_closed_loop", "run_events"]
+
+
+def repeat_program(program: MotionProgram, cycles: int) -> tuple[MotionProgram, dict[str, int]]:
+    """The program repeated ``cycles`` times, and the events of its last cycle.
+
+    Returns
+    -------
+    program : MotionProgram
+        Concatenated program (its ``events`` are those of the last cycle).
+    events : dict of str to int
+        Sample index of each event of the last cycle.
+    """
+    if cycles < 1:
+        raise ValueError(f"cycles must be >= 1, got {cycles}")
+    n = len(program.u_ref)
+    off = (cycles - 1) * n
+    events = {k: int(v) + off for k, v in program.events.items()}
+    rep = MotionProgram(u_ref=np.tile(program.u_ref, cycles),
+                        direction=np.tile(program.direction, cycles),
+                        events=events, sample_period=program.sample_period,
+                        text=f"{cycles} x ({program.text})")
+    return rep, events
+
+
+def run_open_loop(plant_params: PlantParameters, program: MotionProgram) -> dict[str, np.ndarray]:
+    """Plant driven by ``u = u_ref``.
+
+    Returns
+    -------
+    dict of ndarray, shape (N,)
+        ``t`` (s), ``u`` (V), ``y`` (V), ``velocity`` (m/s), ``position`` (m).
+    """
+    plant = CMMPlant(plant_params)
+    h = float(program.sample_period)
+    u_ref = [float(v) for v in program.u_ref]
+    n = len(u_ref)
+    y = np.empty(n)
+    vel = np.empty(n)
+    pos = np.empty(n)
+    out = plant.outputs()
+    for k in range(n):
+        y[k], vel[k], pos[k] = out
+        out = plant.step(u_ref[k], h)
+    return {"t": np.arange(n) * h, "u": np.asarray(u_ref), "y": y, "velocity": vel, "position": pos}
+
+
+def run_closed_loop(plant_params: PlantParameters, controller: Any, program: MotionProgram,
+                    record: tuple[str, ...] = ("u_s", "u_c", "order", "order_test", "mode",
+                                               "estimating", "abrupt_change", "y_pred2",
+                                               "noise_mean", "residual", "identifiable")
+                    ) -> dict[str, np.ndarray]:
+    """Plant in closed loop with ``controller`` (anything with ``step(y, u_ref, direction)``).
+
+    Returns
+    -------
+    dict of ndarray, shape (N,)
+        ``t``, ``u_ref``, ``direction``, ``u``, ``y``, ``velocity``,
+        ``position`` and the controller outputs named in ``record``.
+    """
+    plant = CMMPlant(plant_params)
+    h = float(program.sample_period)
+    u_ref = [float(v) for v in program.u_ref]
+    dirs = [int(d) for d in program.direction]
+    n = len(u_ref)
+    y = np.empty(n)
+    vel = np.empty(n)
+    pos = np.empty(n)
+    u = np.empty(n)
+    rec = {name: np.empty(n) for name in record}
+    out = plant.outputs()
+    step = controller.step
+    for k in range(n):
+        yk, vel[k], pos[k] = out
+        y[k] = yk
+        o = step(yk, u_ref[k], dirs[k])
+        uk = o["u"]
+        u[k] = uk
+        for name in record:
+            rec[name][k] = o[name]
+        out = plant.step(uk, h)
+    res = {"t": np.arange(n) * h, "u_ref": np.asarray(u_ref), "direction": np.asarray(dirs),
+           "u": u, "y": y, "velocity": vel, "position": pos}
+    res.update(rec)
+    return res
+
+
+def run_events(plant_params: PlantParameters, controller_params: Any = None, seed: int = 0,
+               program: MotionProgram | None = None, cycles: int = 2) -> dict[str, Any]:
+    """The Table 2 experiment at one plant: with and without control.
+
+    Parameters
+    ----------
+    plant_params : PlantParameters
+        Plant (its ``seed`` is replaced by ``seed``).
+    controller_params : ControllerParameters or None
+        None runs only the uncontrolled plant.
+    seed : int
+        Plant noise seed (same seed, same run).
+    program : MotionProgram, optional
+        One cycle of the motion program; default ``MotionProgram.standard()``.
+    cycles : int
+        Number of repetitions of the program; the last one is measured
+        (see the module docstring).
+
+    Returns
+    -------
+    dict
+        ``without``, ``with`` (run dicts, ``with`` is None without
+        controller), ``events`` (last cycle), ``metrics`` (per event, from
+        :func:`scenarios.metrics.compare_runs`; None without controller),
+        ``summary`` (mean J improvement, worst J improvement, ...).
+    """
+    import dataclasses
+
+    from controller import SupervisoryAdaptiveController
+
+    plant_params = dataclasses.replace(plant_params, seed=int(seed))
+    program = MotionProgram.standard() if program is None else program
+    prog, events = repeat_program(program, cycles)
+    h = prog.sample_period
+    without = run_open_loop(plant_params, prog)
+    result: dict[str, Any] = {"without": without, "with": None, "events": events,
+                              "metrics": None, "summary": None}
+    if controller_params is None:
+        return result
+    sac = SupervisoryAdaptiveController(controller_params)
+    with_ = run_closed_loop(plant_params, sac, prog)
+    m = compare_runs(without["y"], with_["y"], without["velocity"], with_["velocity"], events, h)
+    jimp = [m[e]["J_improvement"] for e in EVENT_NAMES]
+    result.update({
+        "with": with_, "metrics": m,
+        "summary": {
+            "J_improvement_mean": float(np.mean(jimp)),
+            "J_improvement_min": float(np.min(jimp)),
+            "p2p_improvement_mean": float(np.mean([m[e]["p2p_improvement"] for e in EVENT_NAMES])),
+            "settling_improvement_mean": float(np.mean([m[e]["settling_improvement"]
+                                                        for e in EVENT_NAMES])),
+            "motion_delay_max": float(np.nanmax([m[e]["motion_delay"] for e in EVENT_NAMES])),
+            "saturated_fraction": float(np.mean(
+                (with_["u"] <= controller_params.u_min) | (with_["u"] >= controller_params.u_max))),
+        },
+    })
+    return result
