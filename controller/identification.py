@@ -202,7 +202,7 @@ class DDSIdentifier:
         ``J_k(t)`` of orders 1..n_max (V^2).
     pivots : ndarray, shape (2 n_max,)
         Cholesky pivots ``diag(L)^2`` of the regressor information ``S_zz``
-        (V^2); those of order k are the first 2k.
+        (V^2); those of order k are the first 2k (computed on access).
     """
 
     def __init__(self, n_max: int = 8, forgetting: float = 0.99, info_init: float = 1e6) -> None:
@@ -226,7 +226,6 @@ class DDSIdentifier:
         self._losses = np.full(n, self._s0)
         self._incr = np.zeros(n)
         self._eprior = np.zeros(n)
-        self._pivots = np.full(p - 1, self._s0)
         self._pd = True
         self._theta_cache: dict[int, NDArray[np.float64]] = {}
         self._rhs = np.zeros(p)
@@ -247,9 +246,13 @@ class DDSIdentifier:
         ValueError
             If ``y`` or ``u`` is not finite (the state is left unchanged).
         """
-        if not (math.isfinite(y) and math.isfinite(u)):
-            check_finite("y", y)
-            check_finite("u", u)
+        try:
+            finite = math.isfinite(y) and math.isfinite(u)
+        except TypeError:
+            finite = False
+        if not finite:
+            y = check_finite("y", y)
+            u = check_finite("u", u)
         phi = self._phi
         p = self._p
         n2 = p - 1
@@ -273,18 +276,19 @@ class DDSIdentifier:
         self._theta_cache.clear()
         if info != 0:
             # not positive definite in floating point: keep the previous factor
-            # and estimates (the new equation is in S but not in the estimates)
+            # and estimates (the new equation is in S but not in the estimates);
+            # the sample adds nothing to the losses
             self._pd = False
+            self._incr[:] = 0.0
         else:
             self._pd = True
             self._C, self._C_spare = Cn, C
             # J_k = d^2 + sum_{i >= 2k} w_i^2 ,  k = 1..n
-            w2 = Cn[n2, :] ** 2
-            J = np.cumsum(w2[::-1])[::-1][2::2]
+            # (tails accumulated from the end: J_n = d^2 first)
+            J = np.cumsum(np.square(Cn[n2, ::-1]))[n2 - 2 :: -2]
             # d_k(t) = J_k(t) - lambda J_k(t-1)  (Table 1 step 7, corrected)
             np.subtract(J, self._lam * self._losses, out=self._incr)
             self._losses[:] = J
-            np.square(Cn.diagonal()[:n2], out=self._pivots)
         # z(t+1) = [y(t), u(t), y(t-1), u(t-1), ...]; phi(t) is kept as _phi_last
         nxt = self._phi_last
         nxt[2:n2] = phi[: n2 - 2]
@@ -430,15 +434,14 @@ class DDSIdentifier:
 
     @property
     def pivots(self) -> NDArray[np.float64]:
-        """Cholesky pivots of ``S_zz`` (V^2), shape (2 n_max,); read-only view."""
-        v = self._pivots.view()
-        v.flags.writeable = False
-        return v
+        """Cholesky pivots ``diag(L)^2`` of ``S_zz`` (V^2), shape (2 n_max,), a new array."""
+        return np.square(self._C.diagonal()[: self._p - 1])
 
     def min_pivot(self, k: int | None = None) -> float:
         """Smallest pivot of the information matrix of order k (all orders if None) (V^2)."""
         m = 2 * self._n if k is None else 2 * self._check_order(k)
-        return float(self._pivots[:m].min())
+        d = float(self._C.diagonal()[:m].min())  # dpotrf gives a positive diagonal
+        return d * d
 
     @property
     def positive_definite(self) -> bool:
@@ -466,7 +469,6 @@ class DDSIdentifier:
             "losses": self._losses.copy(),
             "loss_increments": self._incr.copy(),
             "residuals_prior": self._eprior.copy(),
-            "pivots": self._pivots.copy(),
             "positive_definite": bool(self._pd),
         }
 
@@ -501,7 +503,6 @@ class DDSIdentifier:
             "losses": (n,),
             "loss_increments": (n,),
             "residuals_prior": (n,),
-            "pivots": (p - 1,),
         }
         arrays = {}
         for key, shape in shapes.items():
@@ -516,7 +517,6 @@ class DDSIdentifier:
         self._losses[:] = arrays["losses"]
         self._incr[:] = arrays["loss_increments"]
         self._eprior[:] = arrays["residuals_prior"]
-        self._pivots[:] = arrays["pivots"]
         self._t = int(state["t"])
         self._pd = bool(state["positive_definite"])
         self._theta_cache.clear()

@@ -212,7 +212,13 @@ def test_non_finite_input_rejected_without_state_change():
     for t in range(50):
         ident.update(y[t], u[t])
     before = ident.get_state()
-    for bad_y, bad_u, name in ((math.nan, 0.0, "y"), (0.0, math.inf, "u"), (-math.inf, 1.0, "y")):
+    for bad_y, bad_u, name in (
+        (math.nan, 0.0, "y"),
+        (0.0, math.inf, "u"),
+        (-math.inf, 1.0, "y"),
+        ("abc", 1.0, "y"),
+        (0.0, None, "u"),
+    ):
         with pytest.raises(ValueError, match=name):
             ident.update(bad_y, bad_u)
     after = ident.get_state()
