@@ -124,7 +124,13 @@ def bench_timing(quick: bool) -> tuple[str, dict]:
             t_dds.append(timeit.timeit(step_dds, number=number) / number * 1e6)
             t_bank.append(timeit.timeit(step_bank, number=number) / number * 1e6)
             t_upd.append(timeit.timeit(step_update_only, number=number) / number * 1e6)
-        res[n] = (statistics.median(t_dds), statistics.median(t_bank), statistics.median(t_upd))
+        res[n] = (
+            statistics.median(t_dds),
+            statistics.median(t_bank),
+            statistics.median(t_upd),
+            min(t_dds),
+            min(t_bank),
+        )
     x = np.log(np.array(ns, dtype=float))
     p_dds = np.polyfit(x, np.log([res[n][0] for n in ns]), 1)[0]
     p_bank = np.polyfit(x, np.log([res[n][1] for n in ns]), 1)[0]
@@ -135,12 +141,12 @@ def bench_timing(quick: bool) -> tuple[str, dict]:
         "`theta(k)` of the order in use (k = min(4, n_max)). RLS bank = one numpy RLS per order "
         "delivering the same quantities. Both run interleaved in the same process.",
         "",
-        "| n_max | DDS pipeline | DDS update only | RLS bank | bank / DDS |",
-        "| ---: | ---: | ---: | ---: | ---: |",
+        "| n_max | DDS pipeline | DDS update only | RLS bank | bank / DDS | best repeat: DDS / bank |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for n in ns:
-        d, b, u = res[n]
-        lines.append(f"| {n} | {d:.1f} | {u:.1f} | {b:.1f} | {b / d:.1f} |")
+        d, b, u, dmin, bmin = res[n]
+        lines.append(f"| {n} | {d:.1f} | {u:.1f} | {b:.1f} | {b / d:.1f} | {dmin:.1f} / {bmin:.1f} |")
     lines += [
         "",
         f"Fitted growth exponent p (time ∝ n_max^p, n_max = 4..16): DDS pipeline {p_dds:.2f}, "
@@ -384,7 +390,13 @@ def main() -> None:
         f"python {sys.version.split()[0]}; {'quick run' if args.quick else 'full run'}.",
         "",
     ]
+    load0 = os.getloadavg()
     t_md, _ = bench_timing(args.quick)
+    load1 = os.getloadavg()
+    t_md += (
+        f"Load average (1 min) of this 2-core machine before / after the timing: "
+        f"{load0[0]:.2f} / {load1[0]:.2f} (other jobs share the cores; medians rise with load).\n"
+    )
     sections = [t_md, bench_long_run(args.quick), bench_orders(args.quick), bench_mean(), bench_plant()]
     text = "\n".join(head + sections)
     out = ROOT / "results" / "bench_identifier.md"
