@@ -222,7 +222,8 @@ class DDSIdentifier:
         self._C_spare = np.asfortranarray(np.zeros((p, p)))
         self._phi = np.zeros(p)  # [z(t+1); (y(t+1) written at the next update)]
         self._phi_last = np.zeros(p)  # phi(t) = [z(t); y(t)] of the last update
-        self._t = -1  # index of the newest sample in the estimate
+        self._t = -1  # index of the newest sample added
+        self._theta_t = -1  # index of the newest sample in the estimates
         self._losses = np.full(n, self._s0)
         self._incr = np.zeros(n)
         self._eprior = np.zeros(n)
@@ -282,6 +283,7 @@ class DDSIdentifier:
             self._incr[:] = 0.0
         else:
             self._pd = True
+            self._theta_t = self._t
             self._C, self._C_spare = Cn, C
             # J_k = d^2 + sum_{i >= 2k} w_i^2 ,  k = 1..n
             # (tails accumulated from the end: J_n = d^2 first)
@@ -384,10 +386,11 @@ class DDSIdentifier:
         """Index (0-based) of the newest sample whose equation is in the estimate of order k.
 
         With the newest-first regressor every order is fitted at the current
-        sample, so this is the index of the last update (-1 before any).
+        sample, so this is the index of the last update (-1 before any), unless
+        the last factorisation failed (then the last good one).
         """
         self._check_order(k)
-        return self._t
+        return self._theta_t
 
     def loss(self, k: int) -> float:
         """Exponentially weighted residual sum of squares ``J_k`` of order k (V^2).
@@ -462,6 +465,7 @@ class DDSIdentifier:
             "forgetting": self._lam,
             "info_init": self.params.info_init,
             "t": self._t,
+            "theta_t": self._theta_t,
             "S": np.array(self._S, order="F"),
             "C": np.array(self._C, order="F"),
             "phi": self._phi.copy(),
@@ -518,5 +522,6 @@ class DDSIdentifier:
         self._incr[:] = arrays["loss_increments"]
         self._eprior[:] = arrays["residuals_prior"]
         self._t = int(state["t"])
+        self._theta_t = int(state["theta_t"])
         self._pd = bool(state["positive_definite"])
         self._theta_cache.clear()

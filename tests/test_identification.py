@@ -228,3 +228,28 @@ def test_non_finite_input_rejected_without_state_change():
         ident.theta(4)
     with pytest.raises(ValueError, match="order k"):
         ident.loss(0)
+
+
+def test_n_max_one_and_failed_factorisation_keeps_estimates(monkeypatch):
+    import controller.identification as ident_mod
+
+    y, u = _data(8, 120)
+    ident = DDSIdentifier(n_max=1, forgetting=0.98, info_init=1e6)
+    for t in range(100):
+        ident.update(y[t], u[t])
+    th, J = _batch(y, u, 1, 0.98, 99, 1e-6)
+    np.testing.assert_allclose(ident.theta_vector(1), th, rtol=1e-8)
+    assert ident.loss(1) == pytest.approx(J, rel=1e-8)
+    # a factorisation that reports failure: estimates, losses and theta_time are held
+    before = (ident.theta_vector(1), ident.loss(1), ident.theta_time(1))
+
+    def failing(a, **kw):
+        return a, 1
+
+    monkeypatch.setattr(ident_mod, "_dpotrf", failing)
+    ident.update(y[100], u[100])
+    assert not ident.positive_definite
+    assert np.array_equal(ident.theta_vector(1), before[0])
+    assert ident.loss(1) == before[1] and ident.theta_time(1) == before[2] == 99
+    assert ident.t == 100
+    assert np.all(ident.loss_increments == 0.0)
