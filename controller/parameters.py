@@ -236,6 +236,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("transient_error_ratio", float, 0.5, 0.0, None, "",
        "transient ends when the windowed 2-step prediction error energy is below "
        "this fraction of the output energy", min_inclusive=False),
+    _S("model_interval", int, 8, 1, 100000, "sample",
+       "while estimating, the model in use (law, Kalman model) is renewed every this many "
+       "samples, and at once on an order change or a move event"),
     _S("correction_limit", float, 10.0, 0.0, None, "V",
        "bound on |u_c|; a run of saturated corrections sends the controller to mode 0",
        min_inclusive=False),
@@ -303,6 +306,7 @@ class ControllerParameters:
     transient_min_samples: int = _default("transient_min_samples")
     transient_max_samples: int = _default("transient_max_samples")
     transient_error_ratio: float = _default("transient_error_ratio")
+    model_interval: int = _default("model_interval")
     correction_limit: float = _default("correction_limit")
     correction_run: int = _default("correction_run")
     stability_margin: float = _default("stability_margin")

@@ -190,6 +190,7 @@ class SupervisoryAdaptiveController:
         self._res_var = 0.0          # EW variance of the residual (CUSUM scale)
         self._res_count = 0
         self._abrupt = False
+        self._since_model = 0        # samples since the model in use was renewed
         self._sat_run = 0            # consecutive samples with |u_c| at correction_limit
         self._noise_mean = 0.0
         self._residual = 0.0
@@ -218,6 +219,7 @@ class SupervisoryAdaptiveController:
     def _set_model_coeffs(self, order: int, a: np.ndarray, b: np.ndarray) -> None:
         """Make ARX(order) ``(a, b)`` the model in use; rebuild Kalman state and law."""
         p = self.params
+        self._since_model = 0
         self._order = order
         self._a[:] = 0.0
         self._b[:] = 0.0
@@ -385,8 +387,14 @@ class SupervisoryAdaptiveController:
         else:
             if abrupt:
                 self._enter_transient()
-            if self._estimating or self._t == 0:
+            if self._t == 0:
                 self._set_model(self.order_sel.order)
+            elif self._estimating:
+                self._since_model += 1
+                k_new = self.order_sel.order
+                if (k_new != self._order or self._since_model >= p.model_interval
+                        or self._since_event == 0):
+                    self._set_model(k_new)
         if abrupt:
             # paper 3.2: P(s) = P_s * I on an abrupt change
             self.kf.reset_covariance(p.kalman_reset)
@@ -467,7 +475,7 @@ class SupervisoryAdaptiveController:
     _SCALARS: tuple[str, ...] = (
         "_t", "_u_prev", "_u_ref_prev", "_dir_prev", "_since_event", "_estimating",
         "_identifiable", "_dir_key", "_order", "_model_ok", "_model_validated", "_mode",
-        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run",
+        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model",
         "_noise_mean", "_residual", "_u_s", "_u_c",
     )
     _PARTS: tuple[str, ...] = ("ident", "order_sel", "mean", "ident_mon", "var_det", "cusum",

@@ -1,0 +1,295 @@
+"""Tests of the supervisory adaptive controller (controller/sac.py, controller/parameters.py).
+
+Every test checks behaviour against an independent reference: a second
+instance restored from a saved state, the uncontrolled plant, a direct ARX
+recursion, or the documented meaning of a switch.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from controller import PARAMETER_SPECS, PRESETS, ControllerParameters, SupervisoryAdaptiveController
+from controller.sac import OUTPUT_NAMES
+from plant_models import CMMPlant, PlantParameters
+from plant_models import PRESETS as ARM
+from scenarios.closed_loop import run_closed_loop, run_events
+from scenarios.metrics import EVENT_NAMES
+from scenarios.motion import MotionProgram
+
+H = 0.0025
+
+
+def _program(cycles: int = 1) -> MotionProgram:
+    prog = MotionProgram.standard(short=True)
+    if cycles == 1:
+        return prog
+    from scenarios.closed_loop import repeat_program
+    return repeat_program(prog, cycles)[0]
+
+
+def _drive(sac: SupervisoryAdaptiveController, plant: CMMPlant, prog: MotionProgram,
+           k0: int, k1: int, out):
+    """Closed loop over samples [k0, k1); returns the list of outputs and the plant output."""
+    res = []
+    for k in range(k0, k1):
+        o = sac.step(out.y, float(prog.u_ref[k]), int(prog.direction[k]))
+        res.append(o)
+        out = plant.step(o["u"], H)
+    return res, out
+
+
+# ---------------------------------------------------------------- parameters
+def test_parameter_specs_match_dataclass_and_presets():
+    names = [s.name for s in PARAMETER_SPECS]
+    assert names == [f.name for f in dataclasses.fields(ControllerParameters)]
+    for s in PARAMETER_SPECS:
+        assert s.fmi_type in ("Real", "Integer", "Boolean")
+        assert isinstance(s.default, s.type)
+        assert s.description
+    paper = PRESETS["paper"]
+    # the paper's section 3.3 values
+    assert (paper.horizon, paper.control_weight, paper.forgetting, paper.order_window,
+            paper.order_confidence, paper.order_persistence, paper.change_window_1,
+            paper.change_window_2, paper.change_f_alpha, paper.cusum_delta, paper.smoothing,
+            paper.n_max, paper.n_init, paper.control_horizon, paper.relative_weight) == (
+        4, 0.05, 0.99, 120, 0.99, 3, 50, 50, 2.73, 0.1, 0.95, 8, 2, 1, False)
+    p = ControllerParameters.preset("paper", horizon=6)
+    assert p.horizon == 6 and p.control_weight == 0.05
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(forgetting=1.2), "forgetting must be in (0, 1], got 1.2"),
+    (dict(forgetting=0.0), "forgetting must be in (0, 1], got 0.0"),
+    (dict(n_init=9), "n_init must be <= n_max = 8, got n_init = 9"),
+    (dict(order_window=16), "order_window must be >= 2*n_max + 1 = 17"),
+    (dict(u_min=1.0, u_max=0.5), "u_min must be < u_max"),
+    (dict(control_horizon=5, horizon=4), "control_horizon must be <= horizon = 4"),
+    (dict(smoothing=1.5), "smoothing must be in (0, 1], got 1.5"),
+    (dict(cusum_h=float("nan")), "cusum_h must be finite"),
+    (dict(n_max=0), "n_max must be in integers in [1, 24], got 0"),
+])
+def test_bad_parameters_rejected_with_name_value_and_range(kwargs, message):
+    with pytest.raises(ValueError) as err:
+        SupervisoryAdaptiveController(**kwargs)
+    assert message in str(err.value)
+
+
+def test_wrong_types_and_unknown_names_rejected():
+    with pytest.raises(TypeError, match="n_max must be an integer, got 2.5"):
+        ControllerParameters(n_max=2.5)
+    with pytest.raises(TypeError, match="enable_control must be a bool"):
+        ControllerParameters(enable_control="yes")
+    with pytest.raises(TypeError, match="unknown controller parameter"):
+        SupervisoryAdaptiveController(horizn=4)
+
+
+def test_step_rejects_bad_inputs_without_changing_state():
+    sac = SupervisoryAdaptiveController()
+    sac.step(0.01, 0.0, 0)
+    before = sac.get_state()
+    for args in ((float("nan"), 0.0, 0), (0.0, float("inf"), 0), (0.0, 0.0, 2)):
+        with pytest.raises(ValueError):
+            sac.step(*args)
+    after = sac.get_state()
+    assert after["t"] == before["t"]
+    assert np.array_equal(after["ident"]["S"], before["ident"]["S"])
+
+
+# ------------------------------------------------------------------- outputs
+def test_outputs_complete_with_shapes():
+    sac = SupervisoryAdaptiveController(n_max=6)
+    o = sac.step(0.01, 1.0, 1)
+    assert tuple(o) == OUTPUT_NAMES
+    for name in ("a", "b", "loss"):
+        assert o[name].shape == (6,)
+    assert o["u"] == o["u_s"] + o["u_c"]
+
+
+# --------------------------------------------------------------------- state
+def test_state_round_trip_mid_run_is_bit_exact():
+    prog = _program(2)
+    params = PRESETS["default"]
+    plant_p = PlantParameters(arm_extension=ARM["extended"], seed=3)
+    sac, plant = SupervisoryAdaptiveController(params), CMMPlant(plant_p)
+    k_mid = int(prog.events["start(-X)"]) + 37      # inside an estimation window, after a reversal
+    _, out = _drive(sac, plant, prog, 0, k_mid, plant.outputs())
+    state = sac.get_state()
+    plant_state = plant.get_state()
+    twin = SupervisoryAdaptiveController(n_max=3)    # other parameters: the state carries them
+    twin.set_state(state)
+    plant2 = CMMPlant(plant_p)
+    plant2.set_state(plant_state)
+    # the saved state is a copy: stepping the original must not change it
+    ref, _ = _drive(sac, plant, prog, k_mid, len(prog.u_ref), out)
+    got, _ = _drive(twin, plant2, prog, k_mid, len(prog.u_ref), plant2.outputs())
+    assert len(ref) == len(got)
+    for a, b in zip(ref, got):
+        for key in OUTPUT_NAMES:
+            assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
+    # the saved state was not changed by stepping the original: restoring it again
+    # gives the same first output as the twin had
+    third = SupervisoryAdaptiveController()
+    third.set_state(state)
+    plant3 = CMMPlant(plant_p)
+    plant3.set_state(plant_state)
+    first, _ = _drive(third, plant3, prog, k_mid, k_mid + 1, plant3.outputs())
+    for key in OUTPUT_NAMES:
+        assert np.array_equal(np.asarray(first[0][key]), np.asarray(got[0][key])), key
+
+
+def test_set_state_rejects_foreign_dicts():
+    sac = SupervisoryAdaptiveController()
+    with pytest.raises(ValueError, match="version"):
+        sac.set_state({"version": "something else"})
+    st = sac.get_state()
+    del st["kf"]
+    with pytest.raises(ValueError, match="missing"):
+        sac.set_state(st)
+
+
+# ------------------------------------------------------------------ switches
+def _closed_loop(params: ControllerParameters, arm: str = "extended", cycles: int = 1, seed: int = 0):
+    prog = _program(cycles)
+    sac = SupervisoryAdaptiveController(params)
+    return run_closed_loop(PlantParameters(arm_extension=ARM[arm], seed=seed), sac, prog), prog
+
+
+def test_enable_control_off_gives_u_equal_u_s():
+    r, prog = _closed_loop(PRESETS["default"].replace(enable_control=False))
+    assert np.array_equal(r["u"], r["u_s"])
+    assert not np.any(r["u_c"])
+    # and u_s is eq. (15) applied to u_ref (independent recursion)
+    a_s = PRESETS["default"].smoothing
+    us, ref = 0.0, []
+    for v in prog.u_ref:
+        us = us + a_s * (v - us)
+        ref.append(us)
+    assert np.allclose(r["u_s"], ref, rtol=0, atol=1e-15)
+    # with control on, the correction is used
+    r_on, _ = _closed_loop(PRESETS["default"])
+    assert np.any(r_on["u_c"] != 0.0)
+
+
+def test_supervise_transient_off_never_enters_mode_0():
+    r_on, _ = _closed_loop(PRESETS["default"])
+    assert np.any(r_on["mode"] == 0)            # start-up and the reversal
+    r_off, _ = _closed_loop(PRESETS["default"].replace(supervise_transient=False))
+    assert np.all(r_off["mode"] == 1)
+
+
+def test_supervise_change_off_never_signals_abrupt_change():
+    r_on, prog = _closed_loop(PRESETS["default"])
+    k = int(prog.events["start(-X)"])
+    assert r_on["abrupt_change"][k]             # the reversal is a known abrupt change
+    r_off, _ = _closed_loop(PRESETS["default"].replace(supervise_change=False))
+    assert not np.any(r_off["abrupt_change"])
+
+
+def test_supervise_mean_off_uses_raw_measurement():
+    p = PRESETS["default"]
+    r_on, _ = _closed_loop(p)
+    # eq. (11) on the measured y, computed independently
+    k = np.arange(1, len(r_on["y"]) + 1)
+    assert np.allclose(r_on["noise_mean"], np.cumsum(r_on["y"]) / k, rtol=1e-12, atol=1e-15)
+    r_off, _ = _closed_loop(p.replace(supervise_mean=False))
+    assert not np.any(r_off["noise_mean"])
+    assert not np.array_equal(r_on["u"], r_off["u"])
+
+
+def test_supervise_order_off_accepts_every_test_order():
+    r_off, _ = _closed_loop(PRESETS["paper"].replace(supervise_order=False))
+    est = r_off["estimating"].astype(bool)
+    # the order in use is the F-test order of the previous sample whenever estimating
+    assert np.array_equal(r_off["order"][1:][est[1:]], r_off["order_test"][:-1][est[1:]])
+    r_on, _ = _closed_loop(PRESETS["paper"])
+    changes_on = np.count_nonzero(np.diff(r_on["order"]))
+    changes_off = np.count_nonzero(np.diff(r_off["order"]))
+    assert changes_off > changes_on
+
+
+def test_supervise_identifiability_off_never_freezes_for_lack_of_information():
+    p = PRESETS["default"].replace(estimation_window=0)
+    r_on, _ = _closed_loop(p)
+    r_off, _ = _closed_loop(p.replace(supervise_identifiability=False))
+    assert not np.all(r_on["estimating"])       # frozen at rest before the first move
+    assert np.all(r_off["estimating"])
+
+
+def test_estimation_window_freezes_between_moves():
+    p = PRESETS["default"]
+    r, prog = _closed_loop(p.replace(estimation_window=100, supervise_identifiability=False))
+    k = int(prog.events["start(+X)"])
+    assert np.all(r["estimating"][k:k + 100])
+    assert not np.any(r["estimating"][k + 101:int(prog.events["stop(+X)"])])
+
+
+# ------------------------------------------------------------- model in use
+def test_increment_model_in_use_equals_arx_recursion_on_increments():
+    """The state-space model used for control reproduces the identified ARX on du."""
+    r, prog = _closed_loop(PRESETS["default"])
+    sac = SupervisoryAdaptiveController(PRESETS["default"])
+    run_closed_loop(PlantParameters(arm_extension=ARM["extended"]), sac, prog)
+    k, a, b = sac._order, sac._a[: sac._order], sac._b[: sac._order]
+    A, B, C = sac.kf.A, sac.kf.B, sac.kf.C
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal(60)
+    du = np.diff(np.concatenate(([0.0], u)))
+    # direct ARX recursion y(t) = -sum a_i y(t-i) + sum b_i du(t-1-i)
+    y_ref = np.zeros(60)
+    for t in range(60):
+        y_ref[t] = sum(-a[i] * y_ref[t - 1 - i] for i in range(k) if t - 1 - i >= 0) + \
+            sum(b[i] * du[t - 1 - i] for i in range(k) if t - 1 - i >= 0)
+    x = np.zeros(A.shape[0])
+    y_ss = np.zeros(60)
+    for t in range(60):
+        y_ss[t] = C @ x
+        x = A @ x + B * u[t]
+    assert np.allclose(y_ss, y_ref, rtol=1e-10, atol=1e-12)
+
+
+def test_direction_memory_restores_the_model_of_the_new_direction():
+    prog = _program(2)
+    p = PRESETS["default"]
+    sac = SupervisoryAdaptiveController(p)
+    plant = CMMPlant(PlantParameters(arm_extension=ARM["extended"]))
+    out = plant.outputs()
+    n = len(prog.u_ref) // 2
+    ev = {k: int(v) for k, v in prog.events.items()}   # events of the last cycle
+    first_minus = ev["start(-X)"] - n
+    # up to the end of the first -X move and its estimation window
+    _, out = _drive(sac, plant, prog, 0, ev["start(+X)"] + 1, out)
+    stored_minus = sac._mem["-1"]
+    # the -X entry was stored at the second +X start: the model learnt during the first -X move
+    assert stored_minus["order"] >= 1
+    ident_S = stored_minus["est"]["ident"]["S"].copy()
+    a_minus = stored_minus["a"].copy()
+    _, out = _drive(sac, plant, prog, ev["start(+X)"] + 1, ev["start(-X)"] + 1, out)
+    assert first_minus < ev["start(-X)"]
+    # at the second reversal the -X information matrix is back in the identifier
+    S_now = sac.ident.get_state()["S"]
+    stored_plus_S = sac._mem["1"]["est"]["ident"]["S"]
+    # one update (this sample) separates the restored S from the stored one
+    lam = p.forgetting
+    assert np.linalg.norm(S_now - lam * ident_S) < np.linalg.norm(S_now - lam * stored_plus_S)
+    assert not np.array_equal(a_minus, sac._mem["1"]["a"])
+    # without the memory the identifier continues from the +X information
+    sac2 = SupervisoryAdaptiveController(p.replace(direction_memory=False))
+    plant2 = CMMPlant(PlantParameters(arm_extension=ARM["extended"]))
+    _drive(sac2, plant2, prog, 0, ev["start(-X)"] + 1, plant2.outputs())
+    assert sac2._mem == {}
+
+
+# ------------------------------------------------------------- closed loop
+def test_closed_loop_reduces_J_against_the_uncontrolled_plant():
+    r = run_events(PlantParameters(arm_extension=ARM["extended"]), PRESETS["default"], seed=0,
+                   program=MotionProgram.standard(short=True), cycles=2)
+    m = r["metrics"]
+    for e in EVENT_NAMES:
+        # measured with the defaults: >= 0.70 on every event (see the issue's table)
+        assert m[e]["J_improvement"] > 0.55, (e, m[e])
+        assert m[e]["motion_delay"] < 0.1, (e, m[e])
+    # the uncontrolled run really is u = u_ref
+    assert np.array_equal(r["without"]["u"], MotionProgram.standard(short=True).u_ref.tolist() * 2)
