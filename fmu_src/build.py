@@ -79,7 +79,7 @@ def _add_build_site_packages():
 
 _add_build_site_packages()
 
-from {mi}_fmi_base import FmuSpec as _FmuSpec, keep_module_globals as _keep_module_globals
+from {mi}_fmi_base import FmuSpec as _FmuSpec
 from {mi}_{adapter_module} import {adapter_class} as _Adapter
 
 _SPEC_JSON = {spec_json!r}
@@ -88,13 +88,9 @@ _SPEC_JSON = {spec_json!r}
 class {mi}(_Adapter):
     """{description}"""
 
+    # no method here: pythonfmu re-executes this script on every
+    # fmi2Instantiate (see fmi_base.keep_module_globals)
     SPEC = _FmuSpec.from_json(_SPEC_JSON)
-
-    def __init__(self, **kwargs):
-        # pythonfmu 0.7.0 drops one reference to this module's globals per
-        # fmi2Instantiate: give it back (see fmi_base.keep_module_globals)
-        _keep_module_globals(globals())
-        super().__init__(**kwargs)
 '''
 
 
@@ -173,7 +169,7 @@ def _compile_shim(mi: str, workdir: Path) -> Path | None:
         return None
     out = workdir / f"lib{mi}_pyload.so"
     ldver = sysconfig.get_config_var("LDVERSION") or sysconfig.get_config_var("VERSION")
-    cmd = [gcc, "-shared", "-fPIC", "-O2", f"-DSACFMU_LIBPYTHON=\"{lib}\"",
+    cmd = [gcc, "-shared", "-fPIC", "-O2", f"-DSACFMU_LIBPYTHON=\"{lib}\"", f"-DSACFMU_PYTHONHOME=\"{sys.base_prefix}\"",
            "-o", str(out), str(HERE / "pyload_shim.c"), f"-Wl,-soname,{out.name}",
            f"-L{lib.parent}", "-Wl,--no-as-needed", f"-lpython{ldver}", "-ldl",
            f"-Wl,-rpath,{lib.parent}", "-Wl,--enable-new-dtags"]

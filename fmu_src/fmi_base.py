@@ -81,16 +81,23 @@ _KEPT_GLOBALS_COUNT = [0]
 def keep_module_globals(module_globals: dict) -> None:
     """Compensate the wrapper's stray ``Py_DECREF`` of the slave module globals.
 
-    pythonfmu 0.7.0's ``findClass`` (run by every ``fmi2Instantiate``) calls
-    ``Py_DECREF`` on the borrowed result of ``PyModule_GetDict``. This adds one
-    reference that nobody releases, exactly balancing it. Call it once from
-    the slave class's ``__init__`` (which the wrapper runs once per
-    instantiation, right after ``findClass``).
+    pythonfmu 0.7.0's ``findClass`` (run by every ``fmi2Instantiate``)
+    re-executes the slave script into a fresh locals dict and then calls
+    ``Py_DECREF`` on the *borrowed* result of ``PyModule_GetDict``. It also
+    leaks its MRO list, which keeps the re-executed copy of the slave class
+    alive: if that class defines a method in the script, the method's
+    ``__globals__`` balances the stray decrement by accident; a thin slave
+    class without methods (ours) loses one reference per instantiation and
+    the module globals are freed after a few instantiations. This adds one
+    reference that nobody releases, exactly balancing it.
+    :meth:`ThinSlave.__init__` calls it once per instantiation (the wrapper
+    constructs the slave object once per ``fmi2Instantiate``, right after
+    ``findClass``).
 
     Parameters
     ----------
     module_globals : dict
-        ``globals()`` of the slave script.
+        ``__dict__`` of the slave script's module.
     """
     ctypes.pythonapi.Py_IncRef(ctypes.py_object(module_globals))
     _KEPT_GLOBALS_COUNT[0] += 1
@@ -455,6 +462,9 @@ class ThinSlave(Fmi2Slave):
 
     #: The FMU spec; set by the generated slave class of each FMU.
     SPEC: ClassVar[FmuSpec]
+    #: Compensate pythonfmu's stray decrement of the slave module globals
+    #: (see :func:`keep_module_globals`); False only in the test showing the fault.
+    KEEP_MODULE_GLOBALS: ClassVar[bool] = True
 
     # ---------------------------------------------------------------- model hooks
     def _build_model(self, params: dict) -> Any:
@@ -481,6 +491,8 @@ class ThinSlave(Fmi2Slave):
 
     # ---------------------------------------------------------------- set-up
     def __init__(self, **kwargs: Any) -> None:
+        if self.KEEP_MODULE_GLOBALS and type(self).__module__ in sys.modules:
+            keep_module_globals(vars(sys.modules[type(self).__module__]))
         super().__init__(**kwargs)
         spec = self.SPEC
         self.modelName = spec.model_identifier

@@ -9,10 +9,14 @@
  * RTLD_GLOBAL so that Python extension modules (numpy, scipy) imported by
  * the embedded interpreter also find the Py* symbols.
  *
+ * It also sets PYTHONHOME (unless set) to the build Python's base prefix,
+ * so that the embedded interpreter finds the right standard library.
+ *
  * If the host process already exports the Python C API (a Python host such
  * as fmpy or libcosimpy), nothing is done.
  *
  * Build: gcc -shared -fPIC -O2 -DSACFMU_LIBPYTHON='"/path/libpython3.X.so.1.0"'
+ *        -DSACFMU_PYTHONHOME='"/base/prefix"'
  *        -o libX_pyload.so pyload_shim.c -L<libdir> -lpython3.X -ldl
  *        -Wl,-rpath,<libdir> -Wl,--enable-new-dtags
  */
@@ -20,8 +24,13 @@
 #include <dlfcn.h>
 #include <stdio.h>
 
+#include <stdlib.h>
+
 #ifndef SACFMU_LIBPYTHON
 #error "define SACFMU_LIBPYTHON as the path of the build Python's shared libpython"
+#endif
+#ifndef SACFMU_PYTHONHOME
+#error "define SACFMU_PYTHONHOME as the build Python's base prefix (sys.base_prefix)"
 #endif
 
 __attribute__((constructor)) static void sacfmu_make_libpython_global(void)
@@ -31,6 +40,10 @@ __attribute__((constructor)) static void sacfmu_make_libpython_global(void)
     if (program != NULL && dlsym(program, "Py_IsInitialized") != NULL) {
         return; /* the host already exports the Python C API */
     }
+    /* The embedded interpreter otherwise derives its home from the host's
+     * PATH (it may find another installation's python3 and stdlib there).
+     * A PYTHONHOME set by the user is kept. */
+    setenv("PYTHONHOME", SACFMU_PYTHONHOME, 0);
     if (dlopen(SACFMU_LIBPYTHON, RTLD_NOW | RTLD_GLOBAL) == NULL) {
         fprintf(stderr, "sac-fmu: cannot load %s: %s\n", SACFMU_LIBPYTHON, dlerror());
     }
