@@ -86,14 +86,14 @@ def bench_timing(quick: bool) -> tuple[str, dict]:
     number, repeat = (500, 7) if quick else (2000, 15)
     ys = rng.standard_normal(200_000).tolist()
     us = rng.standard_normal(200_000).tolist()
-    res = {}
+    steps = {}
     for n in ns:
         k_use = min(4, n)
         dds = DDSIdentifier(n_max=n, forgetting=0.99, info_init=1e6)
         bank = RLSBank(n, 0.99, 1e6)
         it = {"i": 0}
 
-        def step_dds() -> None:
+        def step_dds(dds=dds, it=it, k_use=k_use) -> None:
             i = it["i"] = (it["i"] + 1) % 200_000
             dds.update(ys[i], us[i])
             dds.losses
@@ -102,7 +102,7 @@ def bench_timing(quick: bool) -> tuple[str, dict]:
             dds.min_pivot()
             dds.theta(k_use)
 
-        def step_bank() -> None:
+        def step_bank(bank=bank, it=it, k_use=k_use) -> None:
             i = it["i"] = (it["i"] + 1) % 200_000
             bank.update(ys[i], us[i])
             bank.J
@@ -111,19 +111,23 @@ def bench_timing(quick: bool) -> tuple[str, dict]:
             bank.min_info()
             bank.th[k_use - 1]
 
-        def step_update_only() -> None:
+        def step_update_only(dds=dds, it=it) -> None:
             i = it["i"] = (it["i"] + 1) % 200_000
             dds.update(ys[i], us[i])
 
         for f in (step_dds, step_bank, step_update_only):
             for _ in range(200):
                 f()
-        # interleave the repeats so that both see the same machine load
-        t_dds, t_bank, t_upd = [], [], []
-        for _ in range(repeat):
-            t_dds.append(timeit.timeit(step_dds, number=number) / number * 1e6)
-            t_bank.append(timeit.timeit(step_bank, number=number) / number * 1e6)
-            t_upd.append(timeit.timeit(step_update_only, number=number) / number * 1e6)
+        steps[n] = (step_dds, step_bank, step_update_only)
+    # interleave repeats, estimators and sizes so that all see the same machine load
+    times = {n: ([], [], []) for n in ns}
+    for _ in range(repeat):
+        for n in ns:
+            for f, store in zip(steps[n], times[n]):
+                store.append(timeit.timeit(f, number=number) / number * 1e6)
+    res = {}
+    for n in ns:
+        t_dds, t_bank, t_upd = times[n]
         res[n] = (
             statistics.median(t_dds),
             statistics.median(t_bank),
@@ -134,6 +138,8 @@ def bench_timing(quick: bool) -> tuple[str, dict]:
     x = np.log(np.array(ns, dtype=float))
     p_dds = np.polyfit(x, np.log([res[n][0] for n in ns]), 1)[0]
     p_bank = np.polyfit(x, np.log([res[n][1] for n in ns]), 1)[0]
+    p_dds_min = np.polyfit(x, np.log([res[n][3] for n in ns]), 1)[0]
+    p_bank_min = np.polyfit(x, np.log([res[n][4] for n in ns]), 1)[0]
     lines = [
         "## 1. Per-sample cost (µs, median of %d timeit repeats of %d samples)" % (repeat, number),
         "",
@@ -149,8 +155,10 @@ def bench_timing(quick: bool) -> tuple[str, dict]:
         lines.append(f"| {n} | {d:.1f} | {u:.1f} | {b:.1f} | {b / d:.1f} | {dmin:.1f} / {bmin:.1f} |")
     lines += [
         "",
-        f"Fitted growth exponent p (time ∝ n_max^p, n_max = 4..16): DDS pipeline {p_dds:.2f}, "
-        f"RLS bank {p_bank:.2f}.",
+        f"Fitted growth exponent p (time ∝ n_max^p, n_max = 4..16) on the medians: DDS pipeline "
+        f"{p_dds:.2f}, RLS bank {p_bank:.2f}; on the best repeats: DDS {p_dds_min:.2f}, "
+        f"RLS bank {p_bank_min:.2f}. The DDS cost is dominated by the ~15 numpy/LAPACK call "
+        "overheads, not by the O(n^3) flops, up to n_max = 16.",
         "",
     ]
     return "\n".join(lines), {"res": res, "p_dds": p_dds, "p_bank": p_bank}

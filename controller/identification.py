@@ -337,7 +337,10 @@ class DDSIdentifier:
         ndarray, shape (2k,)
             ``theta_k = L[:2k,:2k]^-T w[:2k]`` (a copy).
         """
-        k = self._check_order(k)
+        return self._theta(self._check_order(k)).copy()
+
+    def _theta(self, k: int) -> NDArray[np.float64]:
+        """Cached estimate of order k (no copy; k already checked)."""
         th = self._theta_cache.get(k)
         if th is None:
             n2 = self._p - 1
@@ -348,9 +351,9 @@ class DDSIdentifier:
             # theta_k = L_k^-T w_k ; the zero padding keeps entries >= 2k zero
             # L_full^T x = [w_k; 0; 0] gives x = [L_k^-T w_k; 0]
             x, _ = _dtrtrs(C, rhs, lower=1, trans=1)
-            th = x[: 2 * k].copy()
+            th = x[: 2 * k]  # x is a fresh array owned by the cache
             self._theta_cache[k] = th
-        return th.copy()
+        return th
 
     def theta(self, k: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """ARX(k, k-1) estimate at sample :meth:`theta_time`.
@@ -367,7 +370,7 @@ class DDSIdentifier:
         b : ndarray, shape (k,)
             ``b_0..b_{k-1}`` (V/V).
         """
-        th = self.theta_vector(k)
+        th = self._theta(self._check_order(k))
         return -th[0::2], th[1::2].copy()
 
     def theta_all(self) -> NDArray[np.float64]:
