@@ -217,13 +217,16 @@ def _patch_binary(fmu: Path, mi: str, shim: Path | None, workdir: Path) -> bool:
     return True
 
 
-def build_fmu(spec, out_dir: Path) -> Path:
+def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
     """Build one FMU in this process (see :func:`build_all` for the usual entry point).
 
     Parameters
     ----------
     spec : fmu_src.fmi_base.FmuSpec
     out_dir : pathlib.Path
+    adapter_dir : pathlib.Path, optional
+        Folder of the adapter module ``spec.adapter_module + ".py"``;
+        default: :mod:`fmu_src` (used by the tests for a toy adapter).
 
     Returns
     -------
@@ -244,8 +247,10 @@ def build_fmu(spec, out_dir: Path) -> Path:
         stage.mkdir()
         files = []
         for h in _HELPERS + (spec.adapter_module,):
+            src = (Path(adapter_dir) if adapter_dir is not None and h == spec.adapter_module
+                   else HERE) / f"{h}.py"
             dst = stage / f"{prefix}{h}.py"
-            dst.write_text(_rewrite_imports((HERE / f"{h}.py").read_text(encoding="utf-8"), prefix),
+            dst.write_text(_rewrite_imports(src.read_text(encoding="utf-8"), prefix),
                            encoding="utf-8")
             files.append(dst)
         if spec.packages:

@@ -290,6 +290,9 @@ def run_libcosim(path: Path, md: Any, inputs: dict, h: float, n: int) -> tuple:
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
 
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+
+    log_output_level(CosimLogLevel.WARNING)
     step_ns = int(round(h * 1e9))
     execution = CosimExecution.from_step_size(step_size=step_ns)
     slave = execution.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="plant"))

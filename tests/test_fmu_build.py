@@ -267,3 +267,147 @@ def test_codec_rejects_foreign_corrupted_and_unsupported():
         state_codec.encode_state({"d": {1: 2}}, "M", "fp")
     with pytest.raises(state_codec.StateCodecError, match="not serializable"):
         state_codec.encode_state({"s": {1, 2}}, "M", "fp")
+
+
+# ------------------------------------------------------------------ generic machinery
+# A toy adapter with what the controller FMU needs: a fixed step, array
+# names, Integer and Boolean inputs/outputs, a nested state with numpy
+# scalars, arrays and bools.
+_TOY_ADAPTER = '''
+"""Toy adapter for the tests of the generic FMU machinery."""
+import numpy as np
+
+from fmu_src.fmi_base import FmuSpec, ThinSlave, VarSpec
+
+
+class Toy:
+    def __init__(self, gain):
+        self.gain = gain
+        self.s = 0.0
+        self.hist = np.zeros(2)
+        self.count = np.int64(0)
+        self.flag = False
+
+    def step(self, x, direction, hold):
+        if not hold:
+            self.s += self.gain * x * direction
+        self.hist = np.roll(self.hist, 1)  # new array; the old one must not alias
+        self.hist[0] = self.s
+        self.count += 1
+        self.flag = bool(self.s > 0)
+
+    def get_state(self):
+        return {"acc": {"s": self.s, "hist": self.hist.copy()}, "count": self.count,
+                "flag": self.flag}
+
+    def set_state(self, st):
+        self.s = float(st["acc"]["s"])
+        self.hist = np.array(st["acc"]["hist"], dtype=float)
+        self.count = np.int64(st["count"])
+        self.flag = bool(st["flag"])
+
+
+class ToySlave(ThinSlave):
+    def _build_model(self, params):
+        return Toy(params["gain"])
+
+    def _model_outputs(self, m):
+        return {"s": m.s, "a[1]": float(m.hist[0]), "a[2]": float(m.hist[1]),
+                "count": int(m.count), "positive": m.flag}
+
+    def _model_step(self, m, inputs, t, h):
+        m.step(inputs["x"], inputs["direction"], inputs["hold"])
+        return self._model_outputs(m)
+'''
+
+
+def _toy_spec() -> FmuSpec:
+    v = VarSpec
+    return FmuSpec(
+        "ToyFixedStep", "toy accumulator", (
+            v("x", "Real", "input", "continuous", "input signal", start=0.0, unit="V"),
+            v("direction", "Integer", "input", "discrete", "sign", start=1, unit="1",
+              min=-1, max=1),
+            v("hold", "Boolean", "input", "discrete", "freeze the sum", start=False, unit="1"),
+            v("s", "Real", "output", "discrete", "sum", unit="V"),
+            v("a[1]", "Real", "output", "discrete", "newest sum", unit="V"),
+            v("a[2]", "Real", "output", "discrete", "previous sum", unit="V"),
+            v("count", "Integer", "output", "discrete", "steps", unit="1"),
+            v("positive", "Boolean", "output", "discrete", "sum > 0", unit="1"),
+            v("gain", "Real", "parameter", "fixed", "gain", start=0.5, unit="1"),
+        ), adapter_module="toy_adapter", adapter_class="ToySlave", fixed_step=True,
+        sample_period=0.0025)
+
+
+@pytest.fixture(scope="module")
+def toy_fmu(tmp_path_factory) -> Path:
+    import subprocess
+    import sys
+
+    d = tmp_path_factory.mktemp("toy")
+    (d / "toy_adapter.py").write_text(_TOY_ADAPTER)
+    code = ("import sys; from pathlib import Path; sys.path.insert(0, %r)\n"
+            "from test_fmu_build import _toy_spec\nfrom fmu_src.build import build_fmu\n"
+            "print(build_fmu(_toy_spec(), Path(%r), adapter_dir=Path(%r)))"
+            % (str(Path(__file__).parent), str(d), str(d)))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return d / "ToyFixedStep.fmu"
+
+
+def test_toy_fmu_fixed_step_arrays_and_nested_state(toy_fmu):
+    from fmpy.fmi1 import FMICallException
+    from fmpy.validation import validate_fmu
+
+    from test_fmu_plant import Fmu
+
+    assert validate_fmu(str(toy_fmu)) == []
+    md = _md(toy_fmu)
+    assert md.find("CoSimulation").get("canHandleVariableCommunicationStepSize") == "false"
+    f = Fmu(toy_fmu, "toy")
+    vr = f.vr
+    xs = [0.5, -1.0, 2.0, 0.25, 1.5, -0.75]
+    dirs = [1, 1, -1, 0, 1, -1]
+    holds = [False, False, False, True, False, False]
+
+    def step(k):
+        f.fmu.setReal([vr["x"]], [xs[k]])
+        f.fmu.setInteger([vr["direction"]], [dirs[k]])
+        f.fmu.setBoolean([vr["hold"]], [holds[k]])
+        f.fmu.doStep(k * 0.0025, 0.0025)
+        return (f.fmu.getReal([vr["s"], vr["a[1]"], vr["a[2]"]]),
+                f.fmu.getInteger([vr["count"]])[0], f.fmu.getBoolean([vr["positive"]])[0])
+
+    try:
+        # a step other than the sample period is refused, naming both values
+        n0 = len(f.logs)
+        with pytest.raises(FMICallException):
+            f.fmu.doStep(0.0, 0.005)
+        assert any("0.005" in m and "0.0025" in m for _, m in f.logs[n0:])
+        out = [step(k) for k in range(3)]
+        st = f.fmu.getFMUstate()
+        raw = bytes(f.fmu.serializeFMUstate(st))
+        tail = [step(k) for k in range(3, 6)]
+        f.fmu.setFMUstate(st)
+        again = [step(k) for k in range(3, 6)]
+        s2 = f.fmu.deSerializeFMUstate(raw)
+        f.fmu.setFMUstate(s2)
+        again2 = [step(k) for k in range(3, 6)]
+    finally:
+        f.close()
+    # independent reference: the recurrence written out
+    s, prev, ref = 0.0, 0.0, []
+    for k in range(6):
+        if not holds[k]:
+            s += 0.5 * xs[k] * dirs[k]
+        ref.append(([s, s, prev], k + 1, s > 0))
+        prev = s
+    assert out + tail == ref
+    assert again == tail and again2 == tail
+
+
+def test_toy_fmu_passes_the_validator(toy_fmu):
+    from fmu_src.validate import validate_fmu_file
+
+    report = validate_fmu_file(toy_fmu)
+    assert report.ok, report.summary()
