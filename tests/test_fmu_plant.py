@@ -452,3 +452,39 @@ def test_pythonfmu_globals_fault_without_the_compensation(fmu_dir, tmp_path):
     # next instantiation fails (or the process crashes)
     assert not survived, runs
     assert all(b == a - 1 for a, b in zip(counts, counts[1:])), runs
+
+
+def test_ecos_cli_cpp_host(fmu_dir, tmp_path):
+    """The ``ecos`` command line of ecospy (a C++ host): no preload, clean environment.
+
+    Its CSV has 6 decimals, so the comparison with the Python plant is to
+    the CSV rounding (u = 0: the outputs are bias + seeded noise).
+    """
+    import csv
+    import importlib.util
+
+    spec = importlib.util.find_spec("ecospy")
+    if spec is None:
+        pytest.skip("ecospy not installed")
+    ecos = Path(spec.origin).parent / "binaries" / "ecos"
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    probe = subprocess.run([str(ecos), "--version"], capture_output=True, text=True, env=env)
+    if probe.returncode != 0:
+        pytest.skip(f"ecos does not run here (needs Debian libtbb12): {probe.stderr.strip()}")
+    r = subprocess.run([str(ecos), "simulate", "--path", str(fmu_dir / "CMMPlant_extended.fmu"),
+                        "--stepSize", "0.0025", "--stopTime", "0.25", "--noParallel"],
+                       capture_output=True, text=True, env=env, cwd=str(tmp_path), timeout=300)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    with open(tmp_path / "CMMPlant_extended.csv", newline="") as fh:
+        rows = list(csv.reader(fh, skipinitialspace=True))
+    head = rows[0]
+    col = {h.split("::")[-1].split("[")[0]: i for i, h in enumerate(head)}
+    data = np.array([[float(x) for x in row] for row in rows[1:]])
+    n = len(data) - 1
+    assert n >= 90
+    plant = CMMPlant(PlantParameters(arm_extension=PRESETS["extended"]))
+    ref = [tuple(plant.outputs())] + [tuple(plant.step(0.0, H)) for _ in range(n)]
+    ref = np.array(ref)
+    assert np.allclose(data[:, 1], np.arange(n + 1) * H, atol=1e-12)
+    for j, name in enumerate(OUTS):
+        assert np.max(np.abs(data[:, col[name]] - ref[:, j])) <= 5.1e-7, name
