@@ -92,8 +92,6 @@ class ParameterSpec:
         hi = "inf" if self.max is None else _fmt(self.max)
         left = "[" if (self.min is not None and self.min_inclusive) else "("
         right = "]" if (self.max is not None and self.max_inclusive) else ")"
-        if self.type is int:
-            return f"integers in {left}{lo}, {hi}{right}"
         return f"{left}{lo}, {hi}{right}"
 
     def check(self, value: Any) -> Any:
@@ -148,7 +146,8 @@ class ParameterSpec:
         if self.max is not None:
             ok &= v <= self.max if self.max_inclusive else v < self.max
         if not ok:
-            raise ValueError(f"{name} must be in {self.range_text()}, got {value!r}")
+            kind = "an integer in" if self.type is int else "in"
+            raise ValueError(f"{name} must be {kind} {self.range_text()}, got {value!r}")
         return v
 
 
@@ -165,21 +164,21 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     # ---- contract names ---------------------------------------------------
     _S("sample_period", float, 0.0025, 0.0, None, "s",
        "controller sample period (one FMU communication step)", min_inclusive=False),
-    _S("n_max", int, 8, 1, N_MAX_LIMIT, "",
+    _S("n_max", int, 12, 1, N_MAX_LIMIT, "",
        "highest order of the candidate model set ARX(n, n-1), eq. (2)"),
-    _S("n_init", int, 2, 1, N_MAX_LIMIT, "",
+    _S("n_init", int, 12, 1, N_MAX_LIMIT, "",
        "initial model order"),
-    _S("forgetting", float, 0.99, 0.0, 1.0, "",
+    _S("forgetting", float, 0.998, 0.0, 1.0, "",
        "forgetting factor lambda of the on-line DDS modelling", min_inclusive=False),
     _S("order_window", int, 120, 3, 100000, "sample",
        "receding window N of the order F-test (Table 1 steps 8-9)"),
     _S("order_confidence", float, 0.99, 0.0, 1.0, "",
        "confidence level of the order F-test", min_inclusive=False, max_inclusive=False),
-    _S("horizon", int, 4, 1, 200, "sample",
+    _S("horizon", int, 20, 1, 200, "sample",
        "prediction horizon N_p of the predictive law (eq. 9)"),
-    _S("control_weight", float, 0.05, 0.0, None, "",
+    _S("control_weight", float, 3.0, 0.0, None, "",
        "control weight R of eq. (9); relative to the model gain if relative_weight"),
-    _S("order_persistence", int, 3, 1, 100000, "sample",
+    _S("order_persistence", int, 100000, 1, 100000, "sample",
        "consecutive F-test indications N_f needed to accept an order change"),
     _S("change_window_1", int, 50, 2, 100000, "sample",
        "older window N_1 of the residual variance F-test (eqs. 12-13)"),
@@ -215,13 +214,16 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("supervise_transient", bool, True, None, None, "",
        "transient mode 0 (smoothed reference only) after changes and failed checks"),
     # ---- project additions ------------------------------------------------
-    _S("control_horizon", int, 1, 1, 200, "sample",
+    _S("shaping_samples", int, 48, 1, 4000, "sample",
+       "length L of a moving-average pre-filter of u_ref before eq. (15) (a step becomes a "
+       "ramp over L samples: least rigid-body acceleration energy per motion delay); 1 = off"),
+    _S("control_horizon", int, 5, 1, 200, "sample",
        "number of free future control moves (1 = paper's law eq. 10, >1 = GPC)"),
-    _S("relative_weight", bool, False, None, None, "",
+    _S("relative_weight", bool, True, None, None, "",
        "control_weight multiplies the model's energy sum g_i^2 (same meaning on every plant)"),
     _S("increment_model", bool, True, None, None, "",
        "identify y on input increments du(t) = u(t) - u(t-1) instead of u"),
-    _S("estimation_window", int, 0, 0, 1000000, "sample",
+    _S("estimation_window", int, 300, 0, 1000000, "sample",
        "estimate only this many samples after each move starts or stops (0 = always)"),
     _S("direction_memory", bool, True, None, None, "",
        "keep the model of each travel direction and restore it on a reversal"),
@@ -239,7 +241,7 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("model_interval", int, 8, 1, 100000, "sample",
        "while estimating, the model in use (law, Kalman model) is renewed every this many "
        "samples, and at once on an order change or a move event"),
-    _S("correction_limit", float, 10.0, 0.0, None, "V",
+    _S("correction_limit", float, 0.5, 0.0, None, "V",
        "bound on |u_c|; a run of saturated corrections sends the controller to mode 0",
        min_inclusive=False),
     _S("correction_run", int, 20, 1, 1000000, "sample",
@@ -296,6 +298,7 @@ class ControllerParameters:
     supervise_identifiability: bool = _default("supervise_identifiability")
     supervise_change: bool = _default("supervise_change")
     supervise_transient: bool = _default("supervise_transient")
+    shaping_samples: int = _default("shaping_samples")
     control_horizon: int = _default("control_horizon")
     relative_weight: bool = _default("relative_weight")
     increment_model: bool = _default("increment_model")
@@ -392,8 +395,10 @@ assert [f.name for f in dataclasses.fields(ControllerParameters)] == [
     s.name for s in PARAMETER_SPECS], "ControllerParameters and PARAMETER_SPECS disagree"
 
 
-#: The paper's section 3.3 values with its single-move law and absolute weight.
+#: The paper's section 3.3 values with its single-move law, absolute weight and
+#: plain eq. (15) reference rule (no moving-average shaping).
 _PAPER_VALUES: dict[str, Any] = dict(
+    shaping_samples=1,
     sample_period=0.0025,   # 400 Hz
     n_max=8,
     n_init=2,

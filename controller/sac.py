@@ -8,7 +8,11 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
 2. **Events and direction**: a change of ``direction`` or of ``u_ref`` is a
    move event (it opens the estimation window); a reversal of the travel
    direction (``DirectionChange``) is a known abrupt change.
-3. **Reference rule** (eq. 15): ``u_s(t) = u_s(t-1) + a_s (u_ref(t) - u_s(t-1))``.
+3. **Reference rule**: an optional moving average of ``u_ref`` over
+   ``shaping_samples`` samples (a step becomes a ramp: for a given motion
+   delay, the constant acceleration is the one with the least rigid-body
+   acceleration energy), then eq. (15)
+   ``u_s(t) = u_s(t-1) + a_s (u_r(t) - u_s(t-1))``.
 4. **Model in use**: order ``k`` accepted by the order selector (F-tests and
    the ``N_f`` rule), coefficients from the DDS identifier.  With
    ``increment_model`` the identifier models ``y`` on the input increments
@@ -46,17 +50,23 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
      model that was in control before does not need a transient.
    * transient mode (``supervise_transient``, ``mode = 0``): ``u = u_s`` only.
      Entered at start-up, on a detected abrupt change, on a reversal without
-     a stored model, and when the stability check of a new model fails.  It
-     ends when (a) at least ``transient_min_samples`` samples have passed,
-     (b) the exponentially weighted energy (memory 32 samples) of the
-     two-step prediction error ``y(t) - y_pred2(t-2)`` is below
-     ``transient_error_ratio`` times that of ``y_c`` (and ``y_c`` carries
-     more than the noise floor: 16 times the prior information), and (c) the
-     closed loop of model and law is stable with margin
-     ``stability_margin``; or after ``transient_max_samples`` if (c) holds.
+     a stored model (or with one that never was in control), when the
+     stability check of a new model fails, and on divergence (the correction
+     held at ``correction_limit`` for ``correction_run`` samples).  It ends
+     when (a) at least ``transient_min_samples`` samples have passed, (b) the
+     exponentially weighted energy (memory 32 samples) of the two-step
+     prediction error ``y_c(t) - yhat(t|t-2)`` is below
+     ``transient_error_ratio`` times that of ``y_c`` (on noise alone the
+     ratio is above 1, so the test needs a model that predicts the
+     vibration), and (c) the closed loop of model and law is stable with
+     margin ``stability_margin``; or after ``transient_max_samples`` samples
+     if (c) holds.
    * stability check: each time the law is rebuilt, the eigenvalues of
-     model + law (``PredictiveLaw.is_stable``); a failure keeps (or sends)
-     the controller in mode 0 with ``u_c = 0``.
+     model + law (``PredictiveLaw.is_stable``); a failure sends the
+     controller to mode 0 with ``u_c = 0`` until a model passes.
+   * the model in use is renewed every ``model_interval`` samples while
+     estimating (and at once on an order change or a move event); in between
+     the Kalman filter runs on the held model.
 
 Step outputs (dict keyed by the FMU output names, :data:`OUTPUT_NAMES`):
 
@@ -190,6 +200,10 @@ class SupervisoryAdaptiveController:
         self._res_var = 0.0          # EW variance of the residual (CUSUM scale)
         self._res_count = 0
         self._abrupt = False
+        self._shape_buf = [0.0] * p.shaping_samples   # u_ref history of the pre-filter
+        self._shape_pos = 0
+        self._shape_sum = 0.0
+        self._shape_count = 0
         self._since_model = 0        # samples since the model in use was renewed
         self._sat_run = 0            # consecutive samples with |u_c| at correction_limit
         self._noise_mean = 0.0
@@ -330,8 +344,23 @@ class SupervisoryAdaptiveController:
         elif direction != 0 and self._dir_key == "":
             self._dir_key = str(direction)
 
-        # 3. reference rule (eq. 15)
-        u_s = self.smoother.update(u_ref)
+        # 3. reference rule: moving-average pre-filter (shaping_samples), then eq. (15)
+        L = p.shaping_samples
+        if L > 1:
+            buf = self._shape_buf
+            pos = self._shape_pos
+            self._shape_sum += u_ref - buf[pos]
+            buf[pos] = u_ref
+            self._shape_pos = (pos + 1) % L
+            self._shape_count += 1
+            if self._shape_count >= 4 * L:
+                # re-sum exactly now and then so that rounding cannot accumulate
+                self._shape_sum = math.fsum(buf)
+                self._shape_count = 0
+            u_r = self._shape_sum / L
+        else:
+            u_r = u_ref
+        u_s = self.smoother.update(u_r)
 
         # 4a. estimation on/off: window after move events, identifiability
         in_window = p.estimation_window == 0 or self._since_event < p.estimation_window
@@ -475,7 +504,7 @@ class SupervisoryAdaptiveController:
     _SCALARS: tuple[str, ...] = (
         "_t", "_u_prev", "_u_ref_prev", "_dir_prev", "_since_event", "_estimating",
         "_identifiable", "_dir_key", "_order", "_model_ok", "_model_validated", "_mode",
-        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model",
+        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_shape_pos", "_shape_sum", "_shape_count",
         "_noise_mean", "_residual", "_u_s", "_u_c",
     )
     _PARTS: tuple[str, ...] = ("ident", "order_sel", "mean", "ident_mon", "var_det", "cusum",
@@ -497,6 +526,7 @@ class SupervisoryAdaptiveController:
         st["yh"] = np.array(self._yh)
         st["uh"] = np.array(self._uh)
         st["pred"] = np.array(self._pred)
+        st["shape_buf"] = np.array(self._shape_buf)
         st["a"] = self._a.copy()
         st["b"] = self._b.copy()
         st["est_saved"] = copy.deepcopy(self._est_saved)
@@ -518,7 +548,7 @@ class SupervisoryAdaptiveController:
             raise ValueError(f"state must be a dict with version {_STATE_VERSION!r}, "
                              f"got {type(state).__name__} "
                              f"{state.get('version') if isinstance(state, dict) else ''!r}")
-        missing = ({"params", "yh", "uh", "pred", "a", "b", "est_saved", "mem"}
+        missing = ({"params", "yh", "uh", "pred", "shape_buf", "a", "b", "est_saved", "mem"}
                    | set(self._PARTS) | {n[1:] for n in self._SCALARS}) - set(state)
         if missing:
             raise ValueError(f"state is missing keys {sorted(missing)}")
@@ -535,6 +565,10 @@ class SupervisoryAdaptiveController:
         new._yh = [float(v) for v in yh]
         new._uh = [float(v) for v in uh]
         new._pred = [float(v) for v in np.asarray(state["pred"], dtype=float)]
+        sb = np.asarray(state["shape_buf"], dtype=float)
+        if sb.shape != (params.shaping_samples,):
+            raise ValueError(f"state shape_buf must have shape ({params.shaping_samples},), got {sb.shape}")
+        new._shape_buf = [float(v) for v in sb]
         a = np.asarray(state["a"], dtype=float)
         b = np.asarray(state["b"], dtype=float)
         if a.shape != (params.n_max,) or b.shape != (params.n_max,):

@@ -63,13 +63,14 @@ def test_parameter_specs_match_dataclass_and_presets():
 @pytest.mark.parametrize("kwargs, message", [
     (dict(forgetting=1.2), "forgetting must be in (0, 1], got 1.2"),
     (dict(forgetting=0.0), "forgetting must be in (0, 1], got 0.0"),
-    (dict(n_init=9), "n_init must be <= n_max = 8, got n_init = 9"),
-    (dict(order_window=16), "order_window must be >= 2*n_max + 1 = 17"),
+    (dict(n_max=8, n_init=9), "n_init must be <= n_max = 8, got n_init = 9"),
+    (dict(n_max=8, n_init=2, order_window=16), "order_window must be >= 2*n_max + 1 = 17"),
     (dict(u_min=1.0, u_max=0.5), "u_min must be < u_max"),
     (dict(control_horizon=5, horizon=4), "control_horizon must be <= horizon = 4"),
     (dict(smoothing=1.5), "smoothing must be in (0, 1], got 1.5"),
     (dict(cusum_h=float("nan")), "cusum_h must be finite"),
-    (dict(n_max=0), "n_max must be in integers in [1, 24], got 0"),
+    (dict(n_max=0), "n_max must be an integer in [1, 24], got 0"),
+    (dict(horizon=0), "horizon must be an integer in [1, 200], got 0"),
 ])
 def test_bad_parameters_rejected_with_name_value_and_range(kwargs, message):
     with pytest.raises(ValueError) as err:
@@ -100,7 +101,7 @@ def test_step_rejects_bad_inputs_without_changing_state():
 
 # ------------------------------------------------------------------- outputs
 def test_outputs_complete_with_shapes():
-    sac = SupervisoryAdaptiveController(n_max=6)
+    sac = SupervisoryAdaptiveController(n_max=6, n_init=2)
     o = sac.step(0.01, 1.0, 1)
     assert tuple(o) == OUTPUT_NAMES
     for name in ("a", "b", "loss"):
@@ -118,7 +119,7 @@ def test_state_round_trip_mid_run_is_bit_exact():
     _, out = _drive(sac, plant, prog, 0, k_mid, plant.outputs())
     state = sac.get_state()
     plant_state = plant.get_state()
-    twin = SupervisoryAdaptiveController(n_max=3)    # other parameters: the state carries them
+    twin = SupervisoryAdaptiveController(n_max=3, n_init=2)    # other parameters: the state carries them
     twin.set_state(state)
     plant2 = CMMPlant(plant_p)
     plant2.set_state(plant_state)
@@ -161,13 +162,15 @@ def test_enable_control_off_gives_u_equal_u_s():
     r, prog = _closed_loop(PRESETS["default"].replace(enable_control=False))
     assert np.array_equal(r["u"], r["u_s"])
     assert not np.any(r["u_c"])
-    # and u_s is eq. (15) applied to u_ref (independent recursion)
+    # and u_s is eq. (15) applied to the moving average of u_ref (independent computation)
     a_s = PRESETS["default"].smoothing
+    L = PRESETS["default"].shaping_samples
+    u_r = np.convolve(prog.u_ref, np.ones(L) / L)[: len(prog.u_ref)]
     us, ref = 0.0, []
-    for v in prog.u_ref:
+    for v in u_r:
         us = us + a_s * (v - us)
         ref.append(us)
-    assert np.allclose(r["u_s"], ref, rtol=0, atol=1e-15)
+    assert np.allclose(r["u_s"], ref, rtol=0, atol=1e-12)
     # with control on, the correction is used
     r_on, _ = _closed_loop(PRESETS["default"])
     assert np.any(r_on["u_c"] != 0.0)
@@ -284,12 +287,20 @@ def test_direction_memory_restores_the_model_of_the_new_direction():
 
 # ------------------------------------------------------------- closed loop
 def test_closed_loop_reduces_J_against_the_uncontrolled_plant():
-    r = run_events(PlantParameters(arm_extension=ARM["extended"]), PRESETS["default"], seed=0,
-                   program=MotionProgram.standard(short=True), cycles=2)
+    prog = MotionProgram.standard(short=True)
+    plant = PlantParameters(arm_extension=ARM["extended"])
+    r = run_events(plant, PRESETS["default"], seed=0, program=prog, cycles=2)
     m = r["metrics"]
     for e in EVENT_NAMES:
-        # measured with the defaults: >= 0.70 on every event (see the table)
-        assert m[e]["J_improvement"] > 0.55, (e, m[e])
+        # measured with the defaults (seeds 0-2): 0.79-0.90 per event, delay 90-95 ms
+        assert m[e]["J_improvement"] > 0.75, (e, m[e])
         assert m[e]["motion_delay"] < 0.1, (e, m[e])
     # the uncontrolled run really is u = u_ref
-    assert np.array_equal(r["without"]["u"], MotionProgram.standard(short=True).u_ref.tolist() * 2)
+    assert np.array_equal(r["without"]["u"], np.tile(prog.u_ref, 2))
+    # the adaptive correction improves on the reference rule alone (same runs, control off);
+    # measured: 0.5-1.5 points of J improvement on every seed tried
+    r_off = run_events(plant, PRESETS["default"].replace(enable_control=False), seed=0,
+                       program=prog, cycles=2)
+    j_on = sum(m[e]["J_with"] for e in EVENT_NAMES)
+    j_off = sum(r_off["metrics"][e]["J_with"] for e in EVENT_NAMES)
+    assert j_on < j_off
