@@ -110,6 +110,28 @@ def main() -> None:
                    "direction_memory"):
         rows.append(summary_row(f"defaults, {switch}=False",
                                 run_all(default.replace(**{switch: False}), args.seed, args.cycles)))
+    # the same ablations where the adaptive correction does all the work (no shaping)
+    control_only = default.replace(shaping_samples=1, smoothing=1.0)
+    rows.append(summary_row("control only (shaping_samples=1, smoothing=1)",
+                            run_all(control_only, args.seed, args.cycles)))
+    for switch in ("supervise_order", "supervise_mean", "supervise_identifiability",
+                   "supervise_change", "supervise_transient", "direction_memory"):
+        rows.append(summary_row(f"control only, {switch}=False",
+                                run_all(control_only.replace(**{switch: False}), args.seed,
+                                        args.cycles)))
+    rows.append(summary_row("control only, estimation_window=0 (always estimating)",
+                            run_all(control_only.replace(estimation_window=0), args.seed,
+                                    args.cycles)))
+    rows.append(summary_row("control only, increment_model=False",
+                            run_all(control_only.replace(increment_model=False), args.seed,
+                                    args.cycles)))
+    rows.append(summary_row("control only, n_max=n_init=8",
+                            run_all(control_only.replace(n_max=8, n_init=8), args.seed,
+                                    args.cycles)))
+    rows.append(summary_row("reference rule only: eq. 15 with a_s=0.05, no shaping, no control",
+                            run_all(default.replace(shaping_samples=1, smoothing=0.05,
+                                                    enable_control=False), args.seed,
+                                    args.cycles)))
     k = default.n_max
     mv = default.replace(n_init=k, order_persistence=100000, horizon=1, control_horizon=1,
                          control_weight=0.0, relative_weight=False, smoothing=1.0,

@@ -212,7 +212,8 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("supervise_change", bool, True, None, None, "",
        "abrupt-change detection (F-test, CUSUM, direction) and its reactions"),
     _S("supervise_transient", bool, True, None, None, "",
-       "transient mode 0 (smoothed reference only) after changes and failed checks"),
+       "transient mode 0 (smoothed reference only) after changes, divergence and failed "
+       "closed-loop stability checks; False also disables the stability check"),
     # ---- project additions ------------------------------------------------
     _S("shaping_samples", int, 48, 1, 4000, "sample",
        "length L of a moving-average pre-filter of u_ref before eq. (15) (a step becomes a "

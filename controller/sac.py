@@ -253,7 +253,10 @@ class SupervisoryAdaptiveController:
         try:
             law = PredictiveLaw(A, B, C, p.horizon, p.control_weight, p.control_horizon,
                                 p.relative_weight)
-            ok = law.is_stable(p.stability_margin) and bool(np.any(law.g))
+            # the stability check belongs to the transient supervision: without it the
+            # law is used whatever its closed-loop poles (the unsupervised baseline)
+            ok = bool(np.any(law.g)) and (not p.supervise_transient
+                                          or law.is_stable(p.stability_margin))
         except ValueError:
             law, ok = None, False
         self._law = law if ok else None
