@@ -14,14 +14,41 @@ transient-end test, ...).
 Presets
 -------
 ``PRESETS["default"]``
-    The project's best documented set (see the controller's issue closing
-    note for the evidence).
+    The project's best documented set, chosen on the Python closed loop of
+    ``scenarios/closed_loop.py`` (plant models, 3 arm presets, seeds 0-3;
+    figures in the controller issue's closing note and from
+    ``benchmarks/experiments_table2.py``):
+
+    * ``n_max = n_init = 12`` and ``order_persistence = 100000``: the
+      F-tests run and are reported (``order_test``) but the accepted order
+      stays at 12.  Lower orders, which the F-test indicates on the
+      closed-loop data, destabilised the loop (with N_f = 3 or without the
+      rule: J worse by orders of magnitude, motion wrecked); a fixed order 8
+      was unstable at full extension, 10 marginal, 12 and 16 stable.
+    * ``forgetting = 0.998``, ``estimation_window = 300``: estimation only for
+      0.75 s after each move event (closed-loop data between moves carry no
+      information); 0.99 gave noisier 24-parameter models and occasional
+      divergence.
+    * ``horizon = 20``, ``control_horizon = 5``, ``relative_weight``,
+      ``control_weight = 3``: GPC with a weight relative to the model's gain;
+      weights <= 1 were faster but diverged on some runs, 3 never did.
+    * ``shaping_samples = 46``: the step of ``u_ref`` becomes a 115 ms ramp.
+      In this plant J is dominated by the rigid-body acceleration of the
+      carriage (the accelerometer measures absolute acceleration) and by the
+      sensor bias, not by the arm modes; a ramp spends the motion-delay budget
+      (100 ms) on the least acceleration energy.  Measured motion delay 82-93
+      ms.  ``smoothing`` (eq. 15) keeps the paper's 0.95.
+    * ``correction_limit = 0.5`` V with ``correction_run = 20``: divergence
+      guard (a correction held at its bound for 50 ms sends the controller to
+      the transient mode).
 ``PRESETS["paper"]``
     The paper's section 3.3 values (N_p = 4, R = 0.05, lambda = 0.99,
-    N = 120, confidence 0.99, N_f = 3, N_1 = N_2 = 50, F_alpha = 2.73,
-    Delta = 0.1, a_s = 0.95), with the paper's single-move law (eq. 10) and
-    an absolute control weight.  Everything the paper does not specify keeps
-    the project default.
+    N = 120, confidence 0.99, N_f = 3, n_max = 8, n_init = 2,
+    N_1 = N_2 = 50, F_alpha = 2.73, Delta = 0.1, a_s = 0.95), with the
+    paper's single-move law (eq. 10), an absolute control weight and eq. (15)
+    alone (``shaping_samples = 1``).  Everything the paper does not specify
+    keeps the project default (increment model, estimation window, direction
+    memory, correction limit).
 
 Examples
 --------
@@ -215,7 +242,7 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "transient mode 0 (smoothed reference only) after changes, divergence and failed "
        "closed-loop stability checks; False also disables the stability check"),
     # ---- project additions ------------------------------------------------
-    _S("shaping_samples", int, 48, 1, 4000, "sample",
+    _S("shaping_samples", int, 46, 1, 4000, "sample",
        "length L of a moving-average pre-filter of u_ref before eq. (15) (a step becomes a "
        "ramp over L samples: least rigid-body acceleration energy per motion delay); 1 = off"),
     _S("control_horizon", int, 5, 1, 200, "sample",

@@ -292,13 +292,13 @@ def test_closed_loop_reduces_J_against_the_uncontrolled_plant():
     r = run_events(plant, PRESETS["default"], seed=0, program=prog, cycles=2)
     m = r["metrics"]
     for e in EVENT_NAMES:
-        # measured with the defaults (seeds 0-2): 0.79-0.90 per event, delay 90-95 ms
+        # measured with the defaults (seeds 0-2): 0.785-0.903 per event, delay 85-93 ms
         assert m[e]["J_improvement"] > 0.75, (e, m[e])
         assert m[e]["motion_delay"] < 0.1, (e, m[e])
     # the uncontrolled run really is u = u_ref
     assert np.array_equal(r["without"]["u"], np.tile(prog.u_ref, 2))
     # the adaptive correction improves on the reference rule alone (same runs, control off);
-    # measured: 0.5-1.5 points of J improvement on every seed tried
+    # measured (seeds 0-2): sum of J with control 5-6% below the reference rule alone
     r_off = run_events(plant, PRESETS["default"].replace(enable_control=False), seed=0,
                        program=prog, cycles=2)
     j_on = sum(m[e]["J_with"] for e in EVENT_NAMES)
