@@ -304,3 +304,29 @@ def test_closed_loop_reduces_J_against_the_uncontrolled_plant():
     j_on = sum(m[e]["J_with"] for e in EVENT_NAMES)
     j_off = sum(r_off["metrics"][e]["J_with"] for e in EVENT_NAMES)
     assert j_on < j_off
+
+
+def test_stability_check_agrees_with_python_control_poles():
+    """The supervisor's check of model + law against poles computed by python-control."""
+    import control
+
+    prog = _program(1)
+    for params in (PRESETS["default"], PRESETS["paper"]):
+        sac = SupervisoryAdaptiveController(params)
+        plant = CMMPlant(PlantParameters(arm_extension=ARM["mid"]))
+        out = plant.outputs()
+        checked = 0
+        for k in range(0, len(prog.u_ref), 97):
+            _, out = _drive(sac, plant, prog, k, min(k + 97, len(prog.u_ref)), out)
+            A, B = sac.kf.A, sac.kf.B
+            if sac._law is None and not sac._model_ok and not np.any(sac._b):
+                continue
+            from controller.predictive import PredictiveLaw
+            law = PredictiveLaw(A, B, sac.kf.C, params.horizon, params.control_weight,
+                                params.control_horizon, params.relative_weight)
+            cl = control.ss(A - np.outer(B, law.Kx), B.reshape(-1, 1), np.eye(A.shape[0]),
+                            np.zeros((A.shape[0], 1)), dt=H)
+            stable = bool(np.max(np.abs(cl.poles())) < params.stability_margin) and bool(np.any(law.g))
+            assert sac._model_ok == stable
+            checked += 1
+        assert checked >= 5
