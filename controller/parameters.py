@@ -19,12 +19,16 @@ Presets
     figures in the controller issue's closing note and from
     ``benchmarks/experiments_table2.py``):
 
-    * ``n_max = n_init = 12`` and ``order_persistence = 100000``: the
-      F-tests run and are reported (``order_test``) but the accepted order
-      stays at 12.  Lower orders, which the F-test indicates on the
-      closed-loop data, destabilised the loop (with N_f = 3 or without the
-      rule: J worse by orders of magnitude, motion wrecked); a fixed order 8
-      was unstable at full extension, 10 marginal, 12 and 16 stable.
+    * ``n_max = n_init = 12``, ``order_persistence = 3`` (the paper's N_f,
+      for increases) and ``order_persistence_down = 100000`` (decreases need
+      100000 consistent F-tests, i.e. practically never): the F-tests run and
+      are reported (``order_test``), but the accepted order stays at 12.  On
+      the closed-loop data the F-test indicates orders 2-10; lower orders
+      destabilised the loop (symmetric N_f = 3 or no rule: J worse by orders
+      of magnitude, motion wrecked; starting at 4 or 8 and letting the F-test
+      raise the order: divergence at full extension, where the F-test stopped
+      at 8-9); a fixed order 8 was unstable at full extension, 10 marginal,
+      12 and 16 stable.
     * ``forgetting = 0.998``, ``estimation_window = 300``: estimation only for
       0.75 s after each move event (closed-loop data between moves carry no
       information); 0.99 gave noisier 24-parameter models and occasional
@@ -205,8 +209,11 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "prediction horizon N_p of the predictive law (eq. 9)"),
     _S("control_weight", float, 3.0, 0.0, None, "",
        "control weight R of eq. (9); relative to the model gain if relative_weight"),
-    _S("order_persistence", int, 100000, 1, 100000, "sample",
-       "consecutive F-test indications N_f needed to accept an order change"),
+    _S("order_persistence", int, 3, 1, 100000, "sample",
+       "consecutive F-test indications N_f needed to accept an order increase"),
+    _S("order_persistence_down", int, 100000, 1, 1000000, "sample",
+       "consecutive F-test indications needed to accept an order decrease "
+       "(the controller's robustness margin covers a model richer than needed)"),
     _S("change_window_1", int, 50, 2, 100000, "sample",
        "older window N_1 of the residual variance F-test (eqs. 12-13)"),
     _S("change_window_2", int, 50, 2, 100000, "sample",
@@ -310,6 +317,7 @@ class ControllerParameters:
     horizon: int = _default("horizon")
     control_weight: float = _default("control_weight")
     order_persistence: int = _default("order_persistence")
+    order_persistence_down: int = _default("order_persistence_down")
     change_window_1: int = _default("change_window_1")
     change_window_2: int = _default("change_window_2")
     change_f_alpha: float = _default("change_f_alpha")
@@ -441,6 +449,7 @@ _PAPER_VALUES: dict[str, Any] = dict(
     change_f_alpha=2.73,
     cusum_delta=0.1,
     smoothing=0.95,
+    order_persistence_down=3,  # the paper's N_f in both directions
     control_horizon=1,       # eq. (10): one control move
     relative_weight=False,   # R in eq. (9) is absolute
 )

@@ -160,7 +160,7 @@ class SupervisoryAdaptiveController:
         self.order_sel = OrderSelector(
             n_max=p.n_max, n_init=p.n_init, order_window=p.order_window,
             order_confidence=p.order_confidence,
-            order_persistence=p.order_persistence if p.supervise_order else 1)
+            order_persistence=1)   # the F-test indication; acceptance rule below
         self.mean = (CumulativeMean() if p.noise_mean_forgetting >= 1.0
                      else ExponentialMean(p.noise_mean_forgetting))
         self.ident_mon = IdentifiabilityMonitor(info_init=p.info_init)
@@ -187,6 +187,10 @@ class SupervisoryAdaptiveController:
         self._dir_key = ""           # direction whose data the estimator holds
         # model in use
         self._order = p.n_init
+        self._acc_order = p.n_init   # order accepted by the order-change rule
+        self._streak_dir = 0
+        self._streak_count = 0
+        self._streak_target = p.n_init
         self._a = np.zeros(p.n_max)
         self._b = np.zeros(p.n_max)
         self._model_ok = False       # the model in use passed the stability check
@@ -214,7 +218,9 @@ class SupervisoryAdaptiveController:
     # ------------------------------------------------------------------ helpers
     def _estimator_state(self) -> dict[str, Any]:
         """Snapshot of the estimation (identifier + order selector), data history excluded."""
-        return {"ident": self.ident.get_state(), "order": self.order_sel.get_state()}
+        return {"ident": self.ident.get_state(), "order": self.order_sel.get_state(),
+                "accept": [self._acc_order, self._streak_dir, self._streak_count,
+                           self._streak_target]}
 
     def _restore_estimator(self, snap: dict[str, Any]) -> None:
         """Restore an estimator snapshot, keeping the current data history."""
@@ -224,6 +230,8 @@ class SupervisoryAdaptiveController:
             st[key] = cur[key]
         self.ident.set_state(st)
         self.order_sel.set_state(snap["order"])
+        (self._acc_order, self._streak_dir, self._streak_count,
+         self._streak_target) = (int(v) for v in snap["accept"])
 
     def _set_model(self, order: int) -> None:
         """Take the identifier's estimate of ``order`` as the model in use."""
@@ -262,6 +270,36 @@ class SupervisoryAdaptiveController:
         self._law = law if ok else None
         self._model_ok = ok
         self._model_validated = False
+
+    def _accept_order(self, k_test: int) -> None:
+        """Order-change rule (section 2.3): accept a new order only after a run of
+        consistent F-test indications, ``order_persistence`` samples for an increase,
+        ``order_persistence_down`` for a decrease; the accepted order is the most
+        conservative indication of the run (smallest increase, largest decrease)."""
+        p = self.params
+        k = self._acc_order
+        if not p.supervise_order:
+            self._acc_order = k_test
+            return
+        if k_test == k:
+            self._streak_dir = 0
+            self._streak_count = 0
+            self._streak_target = k
+            return
+        d = 1 if k_test > k else -1
+        if d == self._streak_dir:
+            self._streak_count += 1
+            self._streak_target = (min(self._streak_target, k_test) if d > 0
+                                   else max(self._streak_target, k_test))
+        else:
+            self._streak_dir = d
+            self._streak_count = 1
+            self._streak_target = k_test
+        need = p.order_persistence if d > 0 else p.order_persistence_down
+        if self._streak_count >= need:
+            self._acc_order = self._streak_target
+            self._streak_dir = 0
+            self._streak_count = 0
 
     def _enter_transient(self) -> None:
         if self.params.supervise_transient:
@@ -406,7 +444,7 @@ class SupervisoryAdaptiveController:
         if restored:
             mem = self._mem[str(direction)]
             if self._estimating:
-                self._set_model(self.order_sel.order)
+                self._set_model(self._acc_order)
             else:
                 self._set_model_coeffs(int(mem["order"]), mem["a"][: mem["order"]],
                                        mem["b"][: mem["order"]])
@@ -420,10 +458,10 @@ class SupervisoryAdaptiveController:
             if abrupt:
                 self._enter_transient()
             if self._t == 0:
-                self._set_model(self.order_sel.order)
+                self._set_model(self._acc_order)
             elif self._estimating:
                 self._since_model += 1
-                k_new = self.order_sel.order
+                k_new = self._acc_order
                 if (k_new != self._order or self._since_model >= p.model_interval
                         or self._since_event == 0):
                     self._set_model(k_new)
@@ -483,6 +521,7 @@ class SupervisoryAdaptiveController:
         if self._estimating:
             self.ident.update(yc, du if p.increment_model else u)
             self.order_sel.update(self.ident.loss_increments)
+            self._accept_order(self.order_sel.order_test)
         else:
             self.ident.update(yc, du if p.increment_model else u)
         self.kf.predict(u)
@@ -507,7 +546,8 @@ class SupervisoryAdaptiveController:
     _SCALARS: tuple[str, ...] = (
         "_t", "_u_prev", "_u_ref_prev", "_dir_prev", "_since_event", "_estimating",
         "_identifiable", "_dir_key", "_order", "_model_ok", "_model_validated", "_mode",
-        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_shape_pos", "_shape_sum", "_shape_count",
+        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_acc_order", "_streak_dir", "_streak_count",
+        "_streak_target", "_shape_pos", "_shape_sum", "_shape_count",
         "_noise_mean", "_residual", "_u_s", "_u_c",
     )
     _PARTS: tuple[str, ...] = ("ident", "order_sel", "mean", "ident_mon", "var_det", "cusum",

@@ -330,3 +330,20 @@ def test_stability_check_agrees_with_python_control_poles():
             assert sac._model_ok == stable
             checked += 1
         assert checked >= 5
+
+
+def test_order_change_rule_is_asymmetric_and_conservative():
+    """N_f consecutive indications up, order_persistence_down down; most conservative order."""
+    sac = SupervisoryAdaptiveController(n_max=8, n_init=4, order_persistence=3,
+                                        order_persistence_down=5)
+    accepted = []
+    for k in (6, 5, 6, 6, 6, 2, 3, 2, 2, 2, 5, 3, 3, 3, 3):
+        sac._accept_order(k)
+        accepted.append(sac._acc_order)
+    # 6,5,6 -> 5 (smallest of the run); 6,6 too short; then five indications below:
+    # 2,3,2,2,2 -> 3 (largest of the run); 5 breaks nothing (up, 1 of 3); 3 = current
+    assert accepted == [4, 4, 5, 5, 5, 5, 5, 5, 5, 3, 3, 3, 3, 3, 3]
+    off = SupervisoryAdaptiveController(n_max=8, n_init=4, supervise_order=False)
+    for k in (6, 2, 7):
+        off._accept_order(k)
+        assert off._acc_order == k
