@@ -44,10 +44,12 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
      12-13), CUSUM (eq. 14) on the standardised residual of the highest
      order, and the ``direction`` input.  Reaction: Kalman covariance reset
      and the transient mode.
-   * direction memory (``direction_memory``): the estimator and order state
-     of each travel direction is kept; on a reversal the one of the new
-     direction is restored (if that direction was seen before).  A restored
-     model that was in control before does not need a transient.
+   * direction memory (``direction_memory``): for each travel direction the
+     estimator (factorisation, order sums, order-rule state), the model in
+     use and the residual statistics of the change detectors are kept; on a
+     reversal those of the new direction are restored (if that direction was
+     seen before), with the current data history.  A restored model that was
+     in control before needs no transient; otherwise the transient mode runs.
    * transient mode (``supervise_transient``, ``mode = 0``): ``u = u_s`` only.
      Entered at start-up, on a detected abrupt change, on a reversal without
      a stored model (or with one that never was in control), when the
@@ -371,13 +373,21 @@ class SupervisoryAdaptiveController:
                 snap = self._est_saved if self._est_saved is not None else self._estimator_state()
                 self._mem[self._dir_key] = {"est": snap, "a": self._a.copy(), "b": self._b.copy(),
                                             "order": self._order,
-                                            "validated": self._model_validated}
+                                            "validated": self._model_validated,
+                                            "var_det": self.var_det.get_state(),
+                                            "cusum": self.cusum.get_state(),
+                                            "res": [self._res_var, self._res_count]}
                 if new_key in self._mem:
                     mem = self._mem[new_key]
                     if self._est_saved is not None:
                         self._est_saved = mem["est"]
                     else:
                         self._restore_estimator(mem["est"])
+                    # the residual statistics of that direction (change detectors' reference)
+                    self.var_det.set_state(mem["var_det"])
+                    self.cusum.set_state(mem["cusum"])
+                    self._res_var = float(mem["res"][0])
+                    self._res_count = int(mem["res"][1])
                     restored = True
             self._dir_key = new_key
             if p.supervise_change:
