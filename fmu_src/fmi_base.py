@@ -31,6 +31,7 @@ import of the codec rewritten accordingly), see :mod:`fmu_src.build`.
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import dataclasses
 import hashlib
@@ -101,6 +102,31 @@ def keep_module_globals(module_globals: dict) -> None:
     """
     ctypes.pythonapi.Py_IncRef(ctypes.py_object(module_globals))
     _KEPT_GLOBALS_COUNT[0] += 1
+
+
+def pin_extension_modules() -> int:
+    """Keep the loaded extension modules alive through interpreter finalization.
+
+    Run (as a Python ``atexit`` handler) only in non-Python hosts, where the
+    pythonfmu wrapper finalizes its embedded interpreter at process exit:
+    there, scipy's ``_uarray`` module frees its exception type on module
+    deallocation while the GC still references it (valgrind: invalid read in
+    ``Py_FinalizeEx``; an intermittent SIGSEGV at exit). An owner-less
+    reference per extension module means their deallocation never runs; the
+    process ends right after, so nothing is lost.
+
+    Returns
+    -------
+    int
+        Number of modules pinned.
+    """
+    n = 0
+    for name, module in list(sys.modules.items()):
+        f = getattr(module, "__file__", None) or ""
+        if f.endswith((".so", ".pyd")):
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(module))
+            n += 1
+    return n
 
 
 @dataclass(frozen=True)
@@ -512,11 +538,34 @@ class ThinSlave(Fmi2Slave):
         self._model: Any = None
         for v in spec.variables:
             self.register_variable(self._pythonfmu_variable(v), nested=False)
+        self._register_exit_hook()
         try:
             self._model = self._build_model(self._params())
             self._values.update(self._model_outputs(self._model))
         except Exception as exc:  # noqa: BLE001 - never across the FMI boundary
             self._fail("instantiate", exc)
+
+    def _register_exit_hook(self) -> None:
+        # non-Python hosts: let the loader shim finalize the interpreter at
+        # exit before pythonfmu's faulty double destruction (see pyload_shim.c)
+        try:
+            if not self.resources or not sys.platform.startswith("linux"):
+                return
+            mi = self.SPEC.model_identifier
+            binaries = Path(self.resources).parent / "binaries" / "linux64"
+            shim = binaries / f"lib{mi}_pyload.so"
+            if shim.is_file():
+                lib = ctypes.CDLL(str(shim))
+                lib.sacfmu_register_exit_hook.argtypes = [ctypes.c_char_p]
+                lib.sacfmu_register_exit_hook.restype = ctypes.c_int
+                status = lib.sacfmu_register_exit_hook(str(binaries / f"{mi}.so").encode())
+                if status == 1:
+                    atexit.register(pin_extension_modules)
+                elif status < 0:
+                    self._log("could not register the interpreter exit hook",
+                              Fmi2Status.warning)
+        except Exception as exc:  # noqa: BLE001
+            self._log(f"exit hook: {type(exc).__name__}: {exc}", Fmi2Status.warning)
 
     def _pythonfmu_variable(self, v: VarSpec):
         cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}[v.type]

@@ -33,6 +33,53 @@
 #error "define SACFMU_PYTHONHOME as the build Python's base prefix (sys.base_prefix)"
 #endif
 
+/* 1 when this library loaded libpython itself (a non-Python host). */
+static int sacfmu_loaded_python = 0;
+static void (*sacfmu_finalize)(void) = NULL;
+
+static void sacfmu_exit_hook(void)
+{
+    void (*f)(void) = sacfmu_finalize;
+    sacfmu_finalize = NULL;
+    if (f != NULL) {
+        f();
+    }
+}
+
+/*
+ * pythonfmu 0.7.0 destroys its interpreter holder twice at exit: the static
+ * std::shared_ptr<PyState> is destroyed by the C++ static destructors, then
+ * the library's __attribute__((destructor)) calls finalizePythonInterpreter(),
+ * which assigns nullptr to that destroyed shared_ptr (valgrind: invalid read;
+ * an intermittent heap corruption and SIGSEGV at exit). Calling
+ * finalizePythonInterpreter() from an atexit handler registered after the
+ * library's static constructors (i.e. at the first fmi2Instantiate: the slave
+ * calls this function) resets the pointer before both, which are then no-ops.
+ * The extra dlopen reference keeps the FMU binary loaded until exit, so an
+ * fmi2FreeInstance + dlclose by the host does not run the faulty pair either.
+ * Returns 1 if registered, 0 if not needed (Python host, or done), < 0 on error.
+ */
+int sacfmu_register_exit_hook(const char *fmu_binary)
+{
+    if (!sacfmu_loaded_python || sacfmu_finalize != NULL) {
+        return 0;
+    }
+    void *h = dlopen(fmu_binary, RTLD_NOW | RTLD_NOLOAD);
+    if (h == NULL) {
+        return -1;
+    }
+    void *f = dlsym(h, "finalizePythonInterpreter");
+    if (f == NULL) {
+        return -2;
+    }
+    *(void **)(&sacfmu_finalize) = f;
+    if (atexit(sacfmu_exit_hook) != 0) {
+        sacfmu_finalize = NULL;
+        return -3;
+    }
+    return 1;
+}
+
 __attribute__((constructor)) static void sacfmu_make_libpython_global(void)
 {
     /* the global scope (not this library's own dependencies) */
@@ -46,5 +93,7 @@ __attribute__((constructor)) static void sacfmu_make_libpython_global(void)
     setenv("PYTHONHOME", SACFMU_PYTHONHOME, 0);
     if (dlopen(SACFMU_LIBPYTHON, RTLD_NOW | RTLD_GLOBAL) == NULL) {
         fprintf(stderr, "sac-fmu: cannot load %s: %s\n", SACFMU_LIBPYTHON, dlerror());
+        return;
     }
+    sacfmu_loaded_python = 1;
 }

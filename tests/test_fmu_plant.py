@@ -409,6 +409,18 @@ def test_c_host_without_preload_or_pythonpath(fmu_dir, tmp_path):
     got = np.array([[float.fromhex(x) for x in line.split()] for line in r.stdout.splitlines()])
     ref = _python_run(PlantParameters(arm_extension=PRESETS["extended"]), u, [H] * N)
     assert np.array_equal(_bits(got), _bits(ref))
+    # exit: pythonfmu's double destruction of its interpreter holder and
+    # scipy's _uarray teardown made about 1 exit in 4 crash (SIGSEGV) before
+    # the fixes in pyload_shim.c / fmi_base.pin_extension_modules
+    codes = []
+    for _ in range(3):
+        r = subprocess.run(
+            [str(exe), str(unz / "binaries/linux64" / f"{name}.so"),
+             (unz / "resources").as_uri(), md.guid, "3", str(vr["u"]), str(vr["y"]),
+             str(vr["velocity"]), str(vr["position"])],
+            input="0x0p+0\n" * 3, capture_output=True, text=True, env=env, timeout=300)
+        codes.append(r.returncode)
+    assert codes == [0] * 3, codes
 
 
 _INSTANTIATE_20 = r'''
@@ -439,14 +451,14 @@ def test_pythonfmu_globals_fault_without_the_compensation(fmu_dir, tmp_path):
                                     "    KEEP_MODULE_GLOBALS = False\n    SPEC = _FmuSpec").encode()
             zout.writestr(info, data)
     runs = {}
-    for label, fmu in (("fixed", src), ("control", dst)):
+    # the product FMU ("fixed") is instantiated 20 times in
+    # test_many_instantiations_and_fmus_side_by_side
+    for label, fmu in (("control", dst),):
         code = _INSTANTIATE_20.format(tests=str(Path(__file__).parent), fmu=str(fmu))
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            timeout=300)
         counts = [int(x) for x in r.stdout.split() if x.isdigit()]
         runs[label] = (r.returncode, "SURVIVED" in r.stdout, counts)
-    code, survived, counts = runs["fixed"]
-    assert code == 0 and survived and len(counts) == 20 and len(set(counts)) == 1, runs
     code, survived, counts = runs["control"]
     # each fmi2Instantiate drops one reference: the globals are freed and the
     # next instantiation fails (or the process crashes)
@@ -488,3 +500,21 @@ def test_ecos_cli_cpp_host(fmu_dir, tmp_path):
     assert np.allclose(data[:, 1], np.arange(n + 1) * H, atol=1e-12)
     for j, name in enumerate(OUTS):
         assert np.max(np.abs(data[:, col[name]] - ref[:, j])) <= 5.1e-7, name
+
+
+def test_reset_restarts_from_the_start_values(fmu_dir):
+    u = _u(80)
+    f = Fmu(fmu_dir / "CMMPlant_retracted.fmu", "reset", params={"seed": 5})
+    try:
+        f.run(u)
+        f.fmu.reset()  # pythonfmu re-creates the Python slave object
+        f.fmu.setupExperiment(startTime=0.0)
+        f.fmu.enterInitializationMode()
+        f.fmu.exitInitializationMode()
+        f.t = 0.0
+        assert f.get("seed") == 0
+        got = f.run(u)
+    finally:
+        f.close()
+    ref = _python_run(PlantParameters(arm_extension=PRESETS["retracted"]), u, [H] * 80)
+    assert np.array_equal(_bits(got), _bits(ref))
