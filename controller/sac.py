@@ -37,9 +37,12 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
      (``supervise_identifiability``: information matrix positive definite and
      informative, :class:`controller.monitors.IdentifiabilityMonitor`).  When
      estimation stops, the estimator's information (factorisation, order
-     sums) is saved; when it resumes, it is restored with the current data
-     history, so the samples in between (closed-loop data without
-     information) never enter the model.  The model in use is held.
+     sums, order rule) is saved; when it resumes, it is restored with
+     regressors rebuilt from the controller's own data history, so the
+     samples in between (closed-loop data without information) never enter
+     the model.  Outside the window the identifier is not run at all; inside
+     it, while frozen for lack of information, it runs as the excitation
+     probe of the identifiability check.  The model in use is held.
    * abrupt changes (``supervise_change``): residual variance F-test (eqs.
      12-13), CUSUM (eq. 14) on the standardised residual of the highest
      order, and the ``direction`` input.  Reaction: Kalman covariance reset
@@ -177,6 +180,8 @@ class SupervisoryAdaptiveController:
         self._hlen = nk + 2
         self._yh = [0.0] * self._hlen
         self._uh = [0.0] * self._hlen
+        self._wh = [0.0] * self._hlen   # identifier inputs (du or u), newest last
+        self._ident_stale = False       # identifier skipped samples (regressors out of date)
         self._t = -1
         self._u_prev = 0.0          # u(t-1) applied
         self._u_ref_prev = 0.0
@@ -225,15 +230,34 @@ class SupervisoryAdaptiveController:
                            self._streak_target]}
 
     def _restore_estimator(self, snap: dict[str, Any]) -> None:
-        """Restore an estimator snapshot, keeping the current data history."""
-        cur = self.ident.get_state()
+        """Restore an estimator snapshot with the regressors of the current data history.
+
+        Called in a step before the identifier's update of that step: the
+        regressor is ``phi = [z(t); .]`` and the last one ``[z(t-1); y(t-1)]``
+        with ``z(t) = [y(t-1), w(t-1), ..., y(t-n), w(t-n)]`` (``w`` = the
+        identifier's input, ``du`` or ``u``), built from the controller's own
+        histories, so the identifier need not run while estimation is frozen.
+        """
+        n = self._n
+        yh, wh = self._yh, self._wh
+        phi = np.zeros(2 * n + 1)
+        last = np.zeros(2 * n + 1)
+        for i in range(n):
+            phi[2 * i] = yh[-2 - i]        # y(t-1-i)
+            phi[2 * i + 1] = wh[-1 - i]    # w(t-1-i)
+            last[2 * i] = yh[-3 - i]       # y(t-2-i)
+            last[2 * i + 1] = wh[-2 - i]   # w(t-2-i)
+        last[2 * n] = yh[-2]               # y(t-1)
         st = dict(snap["ident"])
-        for key in ("phi", "phi_last", "t"):
-            st[key] = cur[key]
+        st["phi"] = phi
+        st["phi_last"] = last
+        st["t"] = self._t - 1
         self.ident.set_state(st)
-        self.order_sel.set_state(snap["order"])
-        (self._acc_order, self._streak_dir, self._streak_count,
-         self._streak_target) = (int(v) for v in snap["accept"])
+        self._ident_stale = False
+        if "order" in snap:
+            self.order_sel.set_state(snap["order"])
+            (self._acc_order, self._streak_dir, self._streak_count,
+             self._streak_target) = (int(v) for v in snap["accept"])
 
     def _set_model(self, order: int) -> None:
         """Take the identifier's estimate of ``order`` as the model in use."""
@@ -415,7 +439,11 @@ class SupervisoryAdaptiveController:
 
         # 4a. estimation on/off: window after move events, identifiability
         in_window = p.estimation_window == 0 or self._since_event < p.estimation_window
-        if p.supervise_identifiability:
+        if not in_window:
+            # outside the estimation window nothing is estimated: the identifier
+            # and the identifiability check wait (regressors rebuilt on resume)
+            ident_ok = False
+        elif p.supervise_identifiability:
             self.ident_mon.update(self.ident.pivots[: 2 * self._order], self.ident.positive_definite)
             self._identifiable = self.ident_mon.identifiable
             ident_ok = self.ident_mon.estimating
@@ -427,6 +455,8 @@ class SupervisoryAdaptiveController:
             if self._est_saved is not None:
                 self._restore_estimator(self._est_saved)
                 self._est_saved = None
+            elif self._ident_stale:
+                self._restore_estimator({"ident": self.ident.get_state()})
             self._estimating = True
         elif not want and self._estimating:
             self._est_saved = self._estimator_state()
@@ -528,12 +558,22 @@ class SupervisoryAdaptiveController:
 
         # 8. estimation with the applied input
         du = u - self._u_prev
+        w = du if p.increment_model else u
         if self._estimating:
-            self.ident.update(yc, du if p.increment_model else u)
+            self.ident.update(yc, w)
             self.order_sel.update(self.ident.loss_increments)
             self._accept_order(self.order_sel.order_test)
+        elif in_window:
+            # frozen for lack of information: the identifier keeps running as the
+            # excitation probe of the identifiability check (its estimates are
+            # discarded on resume)
+            if self._ident_stale:
+                self._restore_estimator({"ident": self.ident.get_state()})
+            self.ident.update(yc, w)
         else:
-            self.ident.update(yc, du if p.increment_model else u)
+            self._ident_stale = True
+        self._wh.append(w)
+        del self._wh[0]
         self.kf.predict(u)
         self._uh.append(u)
         del self._uh[0]
@@ -556,7 +596,7 @@ class SupervisoryAdaptiveController:
     _SCALARS: tuple[str, ...] = (
         "_t", "_u_prev", "_u_ref_prev", "_dir_prev", "_since_event", "_estimating",
         "_identifiable", "_dir_key", "_order", "_model_ok", "_model_validated", "_mode",
-        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_acc_order", "_streak_dir", "_streak_count",
+        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_ident_stale", "_acc_order", "_streak_dir", "_streak_count",
         "_streak_target", "_shape_pos", "_shape_sum", "_shape_count",
         "_noise_mean", "_residual", "_u_s", "_u_c",
     )
@@ -578,6 +618,7 @@ class SupervisoryAdaptiveController:
             st[name[1:]] = getattr(self, name)
         st["yh"] = np.array(self._yh)
         st["uh"] = np.array(self._uh)
+        st["wh"] = np.array(self._wh)
         st["pred"] = np.array(self._pred)
         st["shape_buf"] = np.array(self._shape_buf)
         st["a"] = self._a.copy()
@@ -601,7 +642,7 @@ class SupervisoryAdaptiveController:
             raise ValueError(f"state must be a dict with version {_STATE_VERSION!r}, "
                              f"got {type(state).__name__} "
                              f"{state.get('version') if isinstance(state, dict) else ''!r}")
-        missing = ({"params", "yh", "uh", "pred", "shape_buf", "a", "b", "est_saved", "mem"}
+        missing = ({"params", "yh", "uh", "wh", "pred", "shape_buf", "a", "b", "est_saved", "mem"}
                    | set(self._PARTS) | {n[1:] for n in self._SCALARS}) - set(state)
         if missing:
             raise ValueError(f"state is missing keys {sorted(missing)}")
@@ -617,6 +658,10 @@ class SupervisoryAdaptiveController:
             raise ValueError(f"state yh/uh must have shape ({new._hlen},), got {yh.shape}, {uh.shape}")
         new._yh = [float(v) for v in yh]
         new._uh = [float(v) for v in uh]
+        wh = np.asarray(state["wh"], dtype=float)
+        if wh.shape != (new._hlen,):
+            raise ValueError(f"state wh must have shape ({new._hlen},), got {wh.shape}")
+        new._wh = [float(v) for v in wh]
         new._pred = [float(v) for v in np.asarray(state["pred"], dtype=float)]
         sb = np.asarray(state["shape_buf"], dtype=float)
         if sb.shape != (params.shaping_samples,):

@@ -347,3 +347,35 @@ def test_order_change_rule_is_asymmetric_and_conservative():
     for k in (6, 2, 7):
         off._accept_order(k)
         assert off._acc_order == k
+
+
+def test_regressors_rebuilt_exactly_after_frozen_periods():
+    """While frozen outside the estimation window the identifier is not run; on resume
+    its regressors must equal those of an identifier fed with every sample."""
+    from controller.identification import DDSIdentifier
+
+    prog = _program(1)
+    p = PRESETS["default"]
+    sac = SupervisoryAdaptiveController(p)
+    plant = CMMPlant(PlantParameters(arm_extension=ARM["mid"]))
+    out = plant.outputs()
+    ref = DDSIdentifier(p.n_max, p.forgetting, p.info_init)
+    u_prev = 0.0
+    was_estimating = False
+    resumes = 0
+    for k in range(len(prog.u_ref)):
+        o = sac.step(out.y, float(prog.u_ref[k]), int(prog.direction[k]))
+        if o["estimating"] and not was_estimating and k > 0:
+            # after this step's update both have seen the same data
+            mine, theirs = sac.ident.get_state(), ref.get_state()
+            resumes += 1
+        ref.update(out.y - o["noise_mean"], o["u"] - u_prev)
+        if o["estimating"] and not was_estimating and k > 0:
+            theirs = ref.get_state()
+            assert np.array_equal(mine["phi"], theirs["phi"])
+            assert np.array_equal(mine["phi_last"], theirs["phi_last"])
+            assert mine["t"] == theirs["t"] == k
+        was_estimating = o["estimating"]
+        u_prev = o["u"]
+        out = plant.step(o["u"], H)
+    assert resumes >= 3
