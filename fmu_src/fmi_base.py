@@ -659,15 +659,15 @@ class ThinSlave(Fmi2Slave):
             if not (math.isfinite(h) and h > 0.0):
                 self._log(f"doStep: step size must be > 0, got {h!r}", Fmi2Status.error)
                 return False
-            tsp = spec.sample_period
+            # a parameter "sample_period" (controller) overrides the build-time value
+            tsp = float(self._values.get("sample_period", spec.sample_period))
             if h != tsp and abs(h - tsp) <= 4.0 * math.ulp(max(abs(t), abs(t + h), tsp)):
                 # the host's floating-point time arithmetic (libcosim passes
                 # h = t(k+1) - t(k) of its integer-ns clock): one sample period
                 h = tsp
-            if spec.fixed_step and h != spec.sample_period:
+            if spec.fixed_step and h != tsp:
                 self._log(f"doStep: communication step size {h!r} s differs from the sample "
-                          f"period {spec.sample_period!r} s (one step = one sample)",
-                          Fmi2Status.error)
+                          f"period {tsp!r} s (one step = one sample)", Fmi2Status.error)
                 return False
             if abs(t - self._time) > 1e-6 * h:
                 self._log(f"doStep: currentCommunicationPoint {t!r} s differs from the FMU "

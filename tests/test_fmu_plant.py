@@ -518,3 +518,49 @@ def test_reset_restarts_from_the_start_values(fmu_dir):
         f.close()
     ref = _python_run(PlantParameters(arm_extension=PRESETS["retracted"]), u, [H] * 80)
     assert np.array_equal(_bits(got), _bits(ref))
+
+
+_LIBCOSIM_4 = r'''
+import sys, json
+import numpy as np
+sys.path.insert(0, {tests!r})
+from pathlib import Path
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimManipulator import CosimManipulator
+from libcosimpy.CosimObserver import CosimObserver
+from libcosimpy.CosimSlave import CosimLocalSlave
+from fmpy import read_model_description
+from test_fmu_plant import PLANTS, _python_run, _u, _bits, H
+from plant_models import PRESETS, PlantParameters
+log_output_level(CosimLogLevel.WARNING)
+d = Path({dist!r})
+ex = CosimExecution.from_step_size(step_size=2_500_000)
+manip = CosimManipulator.create_override(); ex.add_manipulator(manipulator=manip)
+obs = CosimObserver.create_last_value(); ex.add_observer(observer=obs)
+slaves = {{}}
+for n in PLANTS:
+    slaves[n] = ex.add_local_slave(CosimLocalSlave(fmu_path=str(d / f"{{n}}.fmu"), instance_name=n))
+md = read_model_description(str(d / "CMMPlant.fmu"))
+vr = {{v.name: v.valueReference for v in md.modelVariables}}
+u = _u(120)
+rows = {{n: [] for n in PLANTS}}
+for k in range(120):
+    for n, s in slaves.items():
+        manip.slave_real_values(s, [vr["u"]], [float(u[k])])
+    assert ex.step()
+    for n, s in slaves.items():
+        rows[n].append(obs.last_real_values(s, [vr["y"], vr["velocity"], vr["position"]]))
+for n in PLANTS:
+    ext = PRESETS[n.split("_", 1)[1]] if "_" in n else PlantParameters().arm_extension
+    ref = _python_run(PlantParameters(arm_extension=ext), u, [H] * 120)
+    assert np.array_equal(_bits(rows[n]), _bits(ref)), n
+print("LIBCOSIM-4-OK")
+'''
+
+
+def test_four_plant_fmus_in_one_libcosim_execution(fmu_dir):
+    code = _LIBCOSIM_4.format(tests=str(Path(__file__).parent), dist=str(fmu_dir))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "LIBCOSIM-4-OK" in r.stdout
