@@ -379,3 +379,23 @@ def test_regressors_rebuilt_exactly_after_frozen_periods():
         u_prev = o["u"]
         out = plant.step(o["u"], H)
     assert resumes >= 3
+
+
+def test_state_survives_the_fmu_state_codec_bit_exactly():
+    """get_state -> bytes -> set_state (the FMU's serialisation path) continues bit-identically."""
+    codec = pytest.importorskip("fmu_src.state_codec")
+    prog = _program(1)
+    plant_p = PlantParameters(arm_extension=ARM["extended"], seed=1)
+    sac, plant = SupervisoryAdaptiveController(), CMMPlant(plant_p)
+    k_mid = int(prog.events["stop(+X)"]) + 11
+    _, out = _drive(sac, plant, prog, 0, k_mid, plant.outputs())
+    blob = codec.encode_state(sac.get_state(), "SupervisoryAdaptiveController", "0" * 16)
+    twin = SupervisoryAdaptiveController()
+    twin.set_state(codec.decode_state(blob, "SupervisoryAdaptiveController", "0" * 16))
+    plant2 = CMMPlant(plant_p)
+    plant2.set_state(plant.get_state())
+    ref, _ = _drive(sac, plant, prog, k_mid, k_mid + 600, out)
+    got, _ = _drive(twin, plant2, prog, k_mid, k_mid + 600, plant2.outputs())
+    for a, b in zip(ref, got):
+        for key in OUTPUT_NAMES:
+            assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
