@@ -113,6 +113,8 @@ def test_documentation_page_lists_every_variable(fmu_dir, name):
 def test_module_names_are_unique_per_fmu(fmu_dir):
     """PythonFMU #228: FMUs in one process share Python modules by name."""
     seen: dict = {}
+    packages = {s.model_identifier: s.packages for s in fmu_specs(8)}
+    assert packages["CMMPlant"] == ("plant_models",)
     for fmu in sorted(fmu_dir.glob("*.fmu")):
         with zipfile.ZipFile(fmu) as z:
             names = z.namelist()
@@ -126,7 +128,8 @@ def test_module_names_are_unique_per_fmu(fmu_dir):
             assert t not in seen, (t, fmu.name, seen.get(t))
             seen[t] = fmu.name
         # the project packages are bundled (no dependency on the checkout)
-        assert any(n.startswith(f"resources/{fmu.stem}_vendor/plant_models/") for n in names)
+        for pkg in packages[fmu.stem]:
+            assert f"resources/{fmu.stem}_vendor/{pkg}/__init__.py" in names
 
 
 def test_binary_is_patched_for_non_python_hosts(fmu_dir):
@@ -289,6 +292,8 @@ class Toy:
         self.flag = False
 
     def step(self, x, direction, hold):
+        if x > 100.0:
+            raise RuntimeError("toy overflow")
         if not hold:
             self.s += self.gain * x * direction
         self.hist = np.roll(self.hist, 1)  # new array; the old one must not alias
@@ -384,6 +389,15 @@ def test_toy_fmu_fixed_step_arrays_and_nested_state(toy_fmu):
         with pytest.raises(FMICallException):
             f.fmu.doStep(0.0, 0.005)
         assert any("0.005" in m and "0.0025" in m for _, m in f.logs[n0:])
+        # an exception inside the model does not cross the FMI boundary
+        # (pythonfmu would turn it into fmi2Fatal and free the instance):
+        # logged, doStep refused with fmi2Discard, the instance keeps working
+        n0 = len(f.logs)
+        f.fmu.setReal([vr["x"]], [1000.0])
+        with pytest.raises(FMICallException) as exc:
+            f.fmu.doStep(0.0, 0.0025)
+        assert exc.value.status == 2
+        assert any(st == 3 and "toy overflow" in m for st, m in f.logs[n0:])
         out = [step(k) for k in range(3)]
         st = f.fmu.getFMUstate()
         raw = bytes(f.fmu.serializeFMUstate(st))
@@ -411,3 +425,17 @@ def test_toy_fmu_passes_the_validator(toy_fmu):
 
     report = validate_fmu_file(toy_fmu)
     assert report.ok, report.summary()
+
+
+def test_build_without_gcc_warns_and_still_builds(tmp_path, monkeypatch):
+    from fmpy.validation import validate_fmu
+
+    from fmu_src.build import build_all
+
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))  # no gcc, no cc
+    with pytest.warns(UserWarning, match="Python hosts"):
+        paths = build_all(tmp_path / "dist")
+    assert {p.stem for p in paths} >= set(PLANTS)
+    with zipfile.ZipFile(tmp_path / "dist" / "CMMPlant.fmu") as z:
+        assert not any("pyload" in n for n in z.namelist())
+    assert validate_fmu(str(tmp_path / "dist" / "CMMPlant.fmu")) == []
