@@ -25,6 +25,15 @@ It also works around the faults of pythonfmu 0.7.0's C++ wrapper (see
   exactly one matching owner-less reference per instantiation.
 - The state passed to the wrapper is immutable ``bytes`` produced by
   :mod:`fmu_src.state_codec` (no aliasing; deterministic; validated on reading).
+- In non-Python hosts the process could crash at exit (pythonfmu destroys its
+  interpreter holder twice; scipy's ``_uarray`` frees a type still in use
+  during finalization): :meth:`ThinSlave._register_exit_hook` asks the loader
+  shim (``pyload_shim.c``) to finalize the interpreter early from an
+  ``atexit`` handler, and :func:`pin_extension_modules` keeps extension
+  modules alive through that finalization.
+- Step sizes within a few ulps of the sample period (libcosim computes
+  ``h = t(k+1) - t(k)`` from its integer-ns clock) are taken as exactly one
+  sample period.
 
 This module is copied into every FMU under a unique module name (with the
 import of the codec rewritten accordingly), see :mod:`fmu_src.build`.
