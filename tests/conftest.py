@@ -14,3 +14,35 @@ def fmu_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist")
     build_all(out, n_max=8)
     return out
+
+
+@pytest.fixture(scope="session")
+def ecos_cli(tmp_path_factory) -> Path:
+    """An executable copy of the ``ecos`` command line shipped by ecospy.
+
+    The ecospy wheel installs its binaries without the execute bit, so they
+    are copied (with the shared library beside them) and made executable.
+    Skips when ecospy is missing or ecos cannot run (it needs Debian's
+    ``libtbb12``, which ``.ci/run`` installs).
+    """
+    import importlib.util
+    import shutil
+    import stat
+    import subprocess
+
+    spec = importlib.util.find_spec("ecospy")
+    if spec is None:
+        pytest.skip("ecospy not installed")
+    src = Path(spec.origin).parent / "binaries"
+    dst = tmp_path_factory.mktemp("ecos") / "binaries"
+    shutil.copytree(src, dst)
+    for name in ("ecos", "proxyfmu"):
+        exe = dst / name
+        if exe.exists():
+            exe.chmod(exe.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+    ecos = dst / "ecos"
+    probe = subprocess.run([str(ecos), "--version"], capture_output=True, text=True,
+                           env={"PATH": "/usr/bin:/bin"})
+    if probe.returncode != 0:
+        pytest.skip(f"ecos does not run here (needs Debian libtbb12): {probe.stderr.strip()}")
+    return ecos

@@ -466,23 +466,16 @@ def test_pythonfmu_globals_fault_without_the_compensation(fmu_dir, tmp_path):
     assert all(b == a - 1 for a, b in zip(counts, counts[1:])), runs
 
 
-def test_ecos_cli_cpp_host(fmu_dir, tmp_path):
+def test_ecos_cli_cpp_host(fmu_dir, tmp_path, ecos_cli):
     """The ``ecos`` command line of ecospy (a C++ host): no preload, clean environment.
 
     Its CSV has 6 decimals, so the comparison with the Python plant is to
     the CSV rounding (u = 0: the outputs are bias + seeded noise).
     """
     import csv
-    import importlib.util
 
-    spec = importlib.util.find_spec("ecospy")
-    if spec is None:
-        pytest.skip("ecospy not installed")
-    ecos = Path(spec.origin).parent / "binaries" / "ecos"
+    ecos = ecos_cli
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    probe = subprocess.run([str(ecos), "--version"], capture_output=True, text=True, env=env)
-    if probe.returncode != 0:
-        pytest.skip(f"ecos does not run here (needs Debian libtbb12): {probe.stderr.strip()}")
     r = subprocess.run([str(ecos), "simulate", "--path", str(fmu_dir / "CMMPlant_extended.fmu"),
                         "--stepSize", "0.0025", "--stopTime", "0.25", "--noParallel"],
                        capture_output=True, text=True, env=env, cwd=str(tmp_path), timeout=300)
