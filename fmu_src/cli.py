@@ -11,6 +11,7 @@ from typing import Sequence
 #: :mod:`scenarios`. Each module has a ``run(...)`` function.
 SCENARIOS = {
     "open-loop": "scenarios.open_loop",
+    "table2": "scenarios.table2",
 }
 
 

@@ -8,6 +8,15 @@ sets the controller's inputs ``y``, ``u_ref``, ``direction``, calls
 plant over ``[t_k, t_k + h]`` (one sample of computation delay, as
 libcosim's fixed-step algorithm does).
 
+Besides FMUs, :func:`closed_loop` accepts a Python controller object with
+``step(y, u_ref, direction) -> mapping`` (the fixed LQG baseline of
+:mod:`scenarios.lqg` runs in the master that way); the committed scenarios
+always run the adaptive controller as the FMU of ``dist/``.
+
+The helpers at the end (:func:`controller_start_values`, :func:`open_plant`,
+:func:`open_controller`, :func:`run_uncontrolled`, :func:`run_controlled`,
+:func:`write_csv`, :func:`md_table`) are shared by the scenarios.
+
 The per-step calls go straight to the FMI functions with preallocated ctypes
 buffers: fmpy's convenience ``getReal``/``setReal`` allocate two ctypes arrays
 per call, which would dominate a 2.5 ms-sample closed loop.
@@ -25,7 +34,9 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
 
-__all__ = ["FmuInstance", "CosimError", "progress", "closed_loop", "open_loop"]
+__all__ = ["FmuInstance", "CosimError", "progress", "closed_loop", "open_loop",
+           "PLANT_FMUS", "CONTROLLER_FMU", "controller_start_values", "open_plant",
+           "open_controller", "run_uncontrolled", "run_controlled", "write_csv", "md_table"]
 
 
 class CosimError(RuntimeError):
@@ -201,16 +212,20 @@ def open_loop(plant: FmuInstance, u: np.ndarray, h: float,
             "velocity": rec[:, 1], "position": rec[:, 2]}
 
 
-def closed_loop(plant: FmuInstance, controller: FmuInstance, u_ref: np.ndarray,
+def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
                 direction: np.ndarray, h: float, record: Sequence[str] = ("u_s", "u_c"),
                 label: str | None = None,
-                on_step: Callable[[int, FmuInstance, FmuInstance], None] | None = None) -> dict:
-    """Co-simulate controller and plant FMUs over a motion program.
+                on_step: Callable[[int, FmuInstance, object], None] | None = None) -> dict:
+    """Co-simulate a controller and a plant FMU over a motion program.
 
     Parameters
     ----------
-    plant, controller : FmuInstance
-        Plant FMU and ``SupervisoryAdaptiveController`` FMU.
+    plant : FmuInstance
+        Plant FMU.
+    controller : FmuInstance or object
+        ``SupervisoryAdaptiveController`` FMU, or a Python controller with
+        ``step(y, u_ref, direction) -> mapping`` holding ``"u"`` and every
+        recorded name (same exchange order and timing as the FMU).
     u_ref : ndarray, shape (n,)
         Reference command of the motion program at each ``t_k`` (V).
     direction : ndarray of int, shape (n,)
@@ -222,7 +237,8 @@ def closed_loop(plant: FmuInstance, controller: FmuInstance, u_ref: np.ndarray,
     label : str, optional
         Show a progress bar with this label.
     on_step : callable, optional
-        ``on_step(k, plant, controller)`` before step ``k``.
+        ``on_step(k, plant, controller)`` before step ``k`` (e.g. to change
+        the plant's ``arm_extension``).
 
     Returns
     -------
@@ -231,36 +247,204 @@ def closed_loop(plant: FmuInstance, controller: FmuInstance, u_ref: np.ndarray,
         ``u`` and each recorded name: arrays of shape (n,).
     """
     n = len(u_ref)
+    u_ref = np.asarray(u_ref, dtype=float)
+    direction = np.asarray(direction, dtype=int)
     p_out = plant.port(["y", "velocity", "position"])
     p_in = plant.port(["u"])
-    c_real_in = controller.port(["y", "u_ref"])
-    c_int_in = controller.port(["direction"])
-    c_u = controller.port(["u"])
-    groups: dict[str, list[str]] = {}
-    for name in record:
-        groups.setdefault(controller._kind(name), []).append(name)
-    ports = [(names, controller.port(names)) for names in groups.values()]
     rec_p = np.empty((n, 3))
     rec_u = np.empty(n)
     rec_c = {name: np.empty(n) for name in record}
     steps = progress(range(n), n, label, enabled=label is not None)
-    for k in steps:
-        if on_step is not None:
-            on_step(k, plant, controller)
-        yp = p_out.get()
-        rec_p[k] = yp
-        c_real_in.set((yp[0], u_ref[k]))
-        c_int_in.set((int(direction[k]),))
-        controller.do_step(h)
-        u = c_u.get()[0]
-        rec_u[k] = u
-        for names, port in ports:
-            for name, value in zip(names, port.get()):
-                rec_c[name][k] = value
-        p_in.set((u,))
-        plant.do_step(h)
-    result = {"t": np.arange(n) * h, "u_ref": np.asarray(u_ref, float),
-              "direction": np.asarray(direction, int), "y": rec_p[:, 0],
+    if isinstance(controller, FmuInstance):
+        c_real_in = controller.port(["y", "u_ref"])
+        c_int_in = controller.port(["direction"])
+        c_u = controller.port(["u"])
+        groups: dict[str, list[str]] = {}
+        for name in record:
+            groups.setdefault(controller._kind(name), []).append(name)
+        ports = [(names, controller.port(names)) for names in groups.values()]
+        for k in steps:
+            if on_step is not None:
+                on_step(k, plant, controller)
+            yp = p_out.get()
+            rec_p[k] = yp
+            c_real_in.set((yp[0], u_ref[k]))
+            c_int_in.set((int(direction[k]),))
+            controller.do_step(h)
+            u = c_u.get()[0]
+            rec_u[k] = u
+            for names, port in ports:
+                for name, value in zip(names, port.get()):
+                    rec_c[name][k] = value
+            p_in.set((u,))
+            plant.do_step(h)
+    else:
+        step = controller.step
+        for k in steps:
+            if on_step is not None:
+                on_step(k, plant, controller)
+            yp = p_out.get()
+            rec_p[k] = yp
+            o = step(yp[0], float(u_ref[k]), int(direction[k]))
+            u = float(o["u"])
+            rec_u[k] = u
+            for name in record:
+                rec_c[name][k] = o[name]
+            p_in.set((u,))
+            plant.do_step(h)
+    result = {"t": np.arange(n) * h, "u_ref": u_ref, "direction": direction, "y": rec_p[:, 0],
               "velocity": rec_p[:, 1], "position": rec_p[:, 2], "u": rec_u}
     result.update(rec_c)
     return result
+
+
+# ---------------------------------------------------------------- scenario helpers
+
+#: Plant FMU file of each arm preset (CONTRACT.md).
+PLANT_FMUS: dict[str, str] = {
+    "retracted": "CMMPlant_retracted.fmu",
+    "mid": "CMMPlant_mid.fmu",
+    "extended": "CMMPlant_extended.fmu",
+}
+#: Controller FMU file (CONTRACT.md).
+CONTROLLER_FMU = "SupervisoryAdaptiveController.fmu"
+
+
+def controller_start_values(preset: str = "default", **overrides: object) -> dict[str, object]:
+    """FMU start values of a controller parameter preset.
+
+    Parameters
+    ----------
+    preset : str
+        A key of :data:`controller.PRESETS` (``"default"``, ``"paper"``).
+    **overrides
+        Parameter values replacing the preset's (validated by
+        :class:`controller.ControllerParameters`).
+
+    Returns
+    -------
+    dict of str to float, int or bool
+        Every parameter of the preset, by FMU variable name.
+    """
+    from controller import ControllerParameters
+
+    return ControllerParameters.preset(preset, **overrides).as_dict()
+
+
+def open_plant(dist: Path, preset: str, seed: int = 0, **parameters: object) -> FmuInstance:
+    """Instantiate a plant FMU of ``dist``.
+
+    Parameters
+    ----------
+    dist : Path
+        Folder of the built FMUs.
+    preset : str
+        ``"retracted"``, ``"mid"``, ``"extended"`` (preset FMUs) or
+        ``"tunable"`` (``CMMPlant.fmu``, set ``arm_extension`` in
+        ``parameters``).
+    seed : int
+        Plant noise seed.
+    **parameters
+        Further plant start values.
+    """
+    fname = "CMMPlant.fmu" if preset == "tunable" else PLANT_FMUS.get(preset)
+    if fname is None:
+        raise ValueError(f"preset must be one of {sorted(PLANT_FMUS) + ['tunable']}, got {preset!r}")
+    return FmuInstance(Path(dist) / fname, f"plant_{preset}", {"seed": int(seed), **parameters})
+
+
+def open_controller(dist: Path, values: Mapping[str, object], name: str = "sac") -> FmuInstance:
+    """Instantiate the controller FMU of ``dist`` with the given parameter values.
+
+    Raises
+    ------
+    FileNotFoundError
+        The controller FMU is not built (run ``sac-fmu build``).
+    KeyError
+        A parameter in ``values`` is not a variable of the FMU.
+    """
+    path = Path(dist) / CONTROLLER_FMU
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: build the FMUs first (sac-fmu build)")
+    declared = {v.name for v in read_model_description(str(path)).modelVariables}
+    missing = sorted(set(values) - declared)
+    if missing:
+        raise KeyError(f"{path.name} has no parameter(s) {missing}")
+    return FmuInstance(path, name, values)
+
+
+def run_uncontrolled(dist: Path, preset: str, u_ref: np.ndarray, h: float, seed: int = 0,
+                     on_step: Callable[[int, FmuInstance], None] | None = None,
+                     **plant_parameters: object) -> dict:
+    """The plant FMU of ``preset`` driven by ``u = u_ref`` ("without control").
+
+    Returns
+    -------
+    dict
+        As :func:`open_loop`.
+    """
+    with open_plant(dist, preset, seed, **plant_parameters) as plant:
+        return open_loop(plant, np.asarray(u_ref, float), h, on_step=on_step)
+
+
+def run_controlled(dist: Path, preset: str, u_ref: np.ndarray, direction: np.ndarray, h: float,
+                   controller: Mapping[str, object] | object, seed: int = 0,
+                   record: Sequence[str] = ("u_s", "u_c", "mode"), label: str | None = None,
+                   on_step: Callable[[int, FmuInstance, object], None] | None = None,
+                   plant_parameters: Mapping[str, object] | None = None) -> dict:
+    """Plant FMU of ``preset`` in closed loop.
+
+    Parameters
+    ----------
+    controller : mapping or object
+        A mapping: parameter values of the controller FMU of ``dist``
+        (e.g. :func:`controller_start_values`); otherwise a Python controller
+        object (see :func:`closed_loop`).
+
+    Returns
+    -------
+    dict
+        As :func:`closed_loop`.
+    """
+    with open_plant(dist, preset, seed, **dict(plant_parameters or {})) as plant:
+        if isinstance(controller, Mapping):
+            with open_controller(dist, controller) as ctrl:
+                return closed_loop(plant, ctrl, u_ref, direction, h, record=record, label=label,
+                                   on_step=on_step)
+        return closed_loop(plant, controller, u_ref, direction, h, record=record, label=label,
+                           on_step=on_step)
+
+
+def write_csv(path: Path, columns: Mapping[str, Sequence]) -> None:
+    """Write equal-length columns as a CSV file with a header row.
+
+    Numbers are written with ``repr`` precision (``%.17g``), so values read
+    back are the values computed.
+    """
+    names = list(columns)
+    data = [np.asarray(columns[c]) for c in names]
+    n = {len(d) for d in data}
+    if len(n) != 1:
+        raise ValueError(f"columns of {path} have different lengths {sorted(n)}")
+    with open(path, "w") as f:
+        f.write(",".join(names) + "\n")
+        for row in zip(*data):
+            f.write(",".join(_cell(v) for v in row) + "\n")
+
+
+def _cell(v) -> str:
+    if isinstance(v, (str, np.str_)):
+        return str(v)
+    if isinstance(v, (bool, np.bool_)):
+        return str(int(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return "%.17g" % float(v)
+
+
+def md_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> list[str]:
+    """Lines of a Markdown table."""
+    lines = ["| " + " | ".join(str(h) for h in header) + " |",
+             "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines

@@ -1,0 +1,352 @@
+"""Scenario ``table2``: the paper's Table 2 and Figs. 8/9, co-simulated with fmpy.
+
+The headline experiment (paper section 3.3): start and stop of a +X and a -X
+move at each arm preset (``CMMPlant_retracted/mid/extended.fmu``), without
+control (the plant driven by ``u = u_ref``) and in closed loop with the
+controller FMU ``SupervisoryAdaptiveController.fmu``, once with the project
+defaults and once with the paper's section 3.3 values (preset ``paper``).
+
+Protocol
+--------
+The motion program (:meth:`scenarios.motion.MotionProgram.standard`) is run
+``cycles`` times in a row (default 2) in one co-simulation; the events of
+the *last* cycle are measured ("warm": the controller has seen each move
+once, as a CMM running a measurement program does), those of the first cycle
+are reported too ("cold": the controller meets the first start(+X) with no
+model).  The uncontrolled run uses the same program and plant seed, so both
+see the same motion and the same noise sequence.  Metrics are those of
+:mod:`scenarios.metrics` (J of eq. 16 over the 256 samples from the event,
+peak-to-peak, settling time against the uncontrolled run's band, velocity
+rise/fall time and the motion delay = controlled minus uncontrolled).
+
+Written under ``results/table2/``:
+
+- ``timeseries_<preset>.csv``: t, u_ref, direction, and for each run
+  (``without``, ``default``, ``paper``) y, u, velocity (and u_c, mode for the
+  controlled runs);
+- ``table2.csv``: one row per parameter set, preset, cycle and event with
+  the event sample index and every metric;
+- ``fig8.png``: y without / with control and the command u over the
+  measured cycle, per preset (paper Fig. 8);
+- ``fig9.png`` and ``spectra.csv``: Welch spectra of y over the measured
+  cycle, without and with control (paper Fig. 9);
+- ``summary.md``: the Table 2 replica beside the paper's numbers, the
+  other metrics, and which targets of issue 6 are met.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy import signal
+
+from scenarios import cosim
+from scenarios.closed_loop import repeat_program
+from scenarios.metrics import EVENT_NAMES, compare_runs
+from scenarios.motion import MotionProgram
+
+__all__ = ["PAPER_TABLE2", "TARGETS", "PARAMETER_SETS", "run", "event_table", "check_targets",
+           "metric_rows", "METRIC_KEYS"]
+
+#: The paper's Table 2 (J with index (16), V^2 on the paper's set-up).
+PAPER_TABLE2: dict[str, tuple[float, ...]] = {
+    "without": (37.9, 31.1, 25.6, 33.6),
+    "with": (7.19, 6.34, 6.78, 8.03),
+    "improvement": (0.810, 0.796, 0.735, 0.761),
+}
+
+#: Targets of issue 6 for the defaults, at every arm preset.
+TARGETS: dict[str, float] = {
+    "J_improvement_event": 0.735,   # every event
+    "J_improvement_mean": 0.80,     # mean of the four events, per preset
+    "p2p_improvement": 0.75,        # peak-to-peak -75 %
+    "settling_improvement": 0.80,   # settling time -80 %
+    "motion_delay_max": 0.100,      # s, every event
+}
+
+#: Controller parameter presets compared (controller.PRESETS names).
+PARAMETER_SETS: tuple[str, ...] = ("default", "paper")
+
+#: Columns of ``table2.csv`` after the identifying ones (keys of compare_runs).
+METRIC_KEYS: tuple[str, ...] = (
+    "J_without", "J_with", "J_improvement", "p2p_without", "p2p_with", "p2p_improvement",
+    "settling_without", "settling_with", "settling_improvement", "motion_without",
+    "motion_with", "motion_delay")
+
+#: Controller outputs recorded in the closed-loop runs.
+RECORD: tuple[str, ...] = ("u_s", "u_c", "mode")
+
+
+def _pct(v: float) -> str:
+    return "n/a" if not np.isfinite(v) else f"{100 * v:.1f}%"
+
+
+def event_table(metrics: Mapping[str, Mapping[str, Mapping[str, float]]],
+                title_col: str = "preset") -> list[str]:
+    """Markdown lines of a Table 2 replica (J without / with / improvement per event).
+
+    Parameters
+    ----------
+    metrics : mapping
+        ``{row label: compare_runs result}``.
+    title_col : str
+        Header of the first column.
+    """
+    header = [title_col, "J"] + list(EVENT_NAMES) + ["mean"]
+    rows = []
+    for label, m in metrics.items():
+        for key, name, fmt in (("J_without", "without control", lambda v: f"{v:.4f}"),
+                               ("J_with", "with control", lambda v: f"{v:.4f}"),
+                               ("J_improvement", "improvement", _pct)):
+            vals = [m[e][key] for e in EVENT_NAMES]
+            rows.append([label, name] + [fmt(v) for v in vals] + [fmt(float(np.mean(vals)))])
+    for key, name, vals in (("without", "without control", PAPER_TABLE2["without"]),
+                            ("with", "with control", PAPER_TABLE2["with"]),
+                            ("improvement", "improvement", PAPER_TABLE2["improvement"])):
+        fmt = _pct if key == "improvement" else (lambda v: f"{v:g}")
+        rows.append(["**paper Table 2**", name] + [fmt(v) for v in vals]
+                    + [fmt(float(np.mean(vals)))])
+    return cosim.md_table(header, rows)
+
+
+def _other_table(metrics: Mapping[str, Mapping[str, Mapping[str, float]]]) -> list[str]:
+    header = ["preset", "quantity"] + list(EVENT_NAMES) + ["mean"]
+    rows = []
+    spec = (("p2p_without", "peak-to-peak without (V)", lambda v: f"{v:.4f}"),
+            ("p2p_with", "peak-to-peak with (V)", lambda v: f"{v:.4f}"),
+            ("p2p_improvement", "peak-to-peak improvement", _pct),
+            ("settling_without", "settling without (s)", lambda v: f"{v:.3f}"),
+            ("settling_with", "settling with (s)", lambda v: f"{v:.3f}"),
+            ("settling_improvement", "settling improvement", _pct),
+            ("motion_without", "velocity rise/fall without (ms)", lambda v: f"{1e3 * v:.1f}"),
+            ("motion_with", "velocity rise/fall with (ms)", lambda v: f"{1e3 * v:.1f}"),
+            ("motion_delay", "motion delay (ms)", lambda v: f"{1e3 * v:.1f}"))
+    for label, m in metrics.items():
+        for key, name, fmt in spec:
+            vals = [m[e][key] for e in EVENT_NAMES]
+            rows.append([label, name] + [fmt(v) for v in vals] + [fmt(float(np.mean(vals)))])
+    return cosim.md_table(header, rows)
+
+
+def check_targets(metrics: Mapping[str, Mapping[str, Mapping[str, float]]]) -> list[tuple[str, bool, str]]:
+    """Which targets of issue 6 the runs meet.
+
+    Parameters
+    ----------
+    metrics : mapping
+        ``{preset: compare_runs result}`` of the defaults.
+
+    Returns
+    -------
+    list of (str, bool, str)
+        Target text, met, the figures (worst case and where).
+    """
+    def worst(key: str, largest: bool = False) -> tuple[float, str]:
+        cells = [(m[e][key], f"{p} {e}") for p, m in metrics.items() for e in EVENT_NAMES]
+        return (max if largest else min)(cells, key=lambda c: c[0])
+
+    out = []
+    v, where = worst("J_improvement")
+    out.append((f"J improvement >= {_pct(TARGETS['J_improvement_event'])} on every event",
+                v >= TARGETS["J_improvement_event"], f"worst {_pct(v)} ({where})"))
+    means = {p: float(np.mean([m[e]["J_improvement"] for e in EVENT_NAMES]))
+             for p, m in metrics.items()}
+    pmin = min(means, key=means.get)
+    out.append((f"J improvement >= {_pct(TARGETS['J_improvement_mean'])} on average at every preset",
+                means[pmin] >= TARGETS["J_improvement_mean"],
+                ", ".join(f"{p} {_pct(x)}" for p, x in means.items())))
+    for key, tkey, text in (("p2p_improvement", "p2p_improvement", "peak-to-peak"),
+                            ("settling_improvement", "settling_improvement", "settling time")):
+        v, where = worst(key)
+        allmean = float(np.mean([m[e][key] for m in metrics.values() for e in EVENT_NAMES]))
+        out.append((f"{text} -{_pct(TARGETS[tkey])} on every event", v >= TARGETS[tkey],
+                    f"worst {_pct(v)} ({where}); mean over all events {_pct(allmean)}"))
+    v, where = worst("motion_delay", largest=True)
+    out.append((f"motion delayed by at most {1e3 * TARGETS['motion_delay_max']:.0f} ms",
+                v <= TARGETS["motion_delay_max"], f"largest {1e3 * v:.1f} ms ({where})"))
+    return out
+
+
+def metric_rows(label: str, preset: str, cycle: str, events: Mapping[str, int],
+                m: Mapping[str, Mapping[str, float]]) -> list[list]:
+    """Rows of ``table2.csv``-style files for one comparison."""
+    return [[label, preset, cycle, e, int(events[e])] + [m[e][k] for k in METRIC_KEYS]
+            for e in EVENT_NAMES]
+
+
+def write_metric_csv(path: Path, rows: Sequence[Sequence], first: str = "parameter_set") -> None:
+    """Write metric rows (see :func:`metric_rows`) as CSV."""
+    names = [first, "preset", "cycle", "event", "event_sample"] + list(METRIC_KEYS)
+    cols = {n: [r[i] for r in rows] for i, n in enumerate(names)}
+    cosim.write_csv(path, cols)
+
+
+def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bool = False,
+        seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
+    """Run the Table 2 scenario through the FMUs and write its results.
+
+    Parameters
+    ----------
+    dist : Path
+        Folder of the built FMUs (plants and controller).
+    out : Path
+        Output folder.
+    short : bool
+        Short moves and rests (0.9 s; for tests).
+    seed : int
+        Plant noise seed.
+    cycles : int
+        Repetitions of the motion program; the last one is measured.
+    show_progress : bool
+        Progress bars on stderr.
+
+    Returns
+    -------
+    str
+        The Markdown summary.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    one = MotionProgram.standard(short=short)
+    prog, events = repeat_program(one, cycles)
+    n_cycle = len(one.u_ref)
+    h = prog.sample_period
+    fs = 1.0 / h
+    runs: dict[str, dict[str, dict]] = {}
+    for preset in cosim.PLANT_FMUS:
+        runs[preset] = {"without": cosim.run_uncontrolled(dist, preset, prog.u_ref, h, seed)}
+        for pset in PARAMETER_SETS:
+            runs[preset][pset] = cosim.run_controlled(
+                dist, preset, prog.u_ref, prog.direction, h, cosim.controller_start_values(pset),
+                seed=seed, record=RECORD,
+                label=f"table2 {preset:9s} {pset:7s}" if show_progress else None)
+
+    # metrics: warm (last cycle) and cold (first cycle, record cut at its end)
+    warm: dict[str, dict[str, dict]] = {p: {} for p in PARAMETER_SETS}
+    cold: dict[str, dict[str, dict]] = {p: {} for p in PARAMETER_SETS}
+    rows = []
+    for preset, r in runs.items():
+        w = r["without"]
+        for pset in PARAMETER_SETS:
+            c = r[pset]
+            warm[pset][preset] = compare_runs(w["y"], c["y"], w["velocity"], c["velocity"],
+                                              events, h)
+            rows += metric_rows(pset, preset, "warm", events, warm[pset][preset])
+            if cycles > 1:
+                cold[pset][preset] = compare_runs(
+                    w["y"][:n_cycle], c["y"][:n_cycle], w["velocity"][:n_cycle],
+                    c["velocity"][:n_cycle], one.events, h)
+                rows += metric_rows(pset, preset, "cold", one.events, cold[pset][preset])
+    write_metric_csv(out / "table2.csv", rows)
+
+    for preset, r in runs.items():
+        cols: dict[str, np.ndarray] = {"t_s": r["without"]["t"], "u_ref_V": prog.u_ref,
+                                       "direction": prog.direction}
+        for name in ("without",) + PARAMETER_SETS:
+            cols[f"y_{name}_V"] = r[name]["y"]
+            cols[f"u_{name}_V"] = r[name]["u"]
+            cols[f"velocity_{name}_m_per_s"] = r[name]["velocity"]
+            if name != "without":
+                cols[f"u_c_{name}_V"] = r[name]["u_c"]
+                cols[f"mode_{name}"] = r[name]["mode"].astype(int)
+        cosim.write_csv(out / f"timeseries_{preset}.csv", cols)
+
+    # Fig. 8: time plots of the measured cycle
+    k_meas = (cycles - 1) * n_cycle
+    sl = slice(k_meas, k_meas + n_cycle)
+    fig, axes = plt.subplots(len(runs), 2, figsize=(14, 3.0 * len(runs)), sharex=True)
+    for i, (preset, r) in enumerate(runs.items()):
+        t = r["without"]["t"][sl]
+        ax = axes[i, 0]
+        ax.plot(t, r["without"]["y"][sl], lw=0.7, color="0.55", label="without control")
+        for pset, col in zip(PARAMETER_SETS, ("C0", "C3")):
+            ax.plot(t, r[pset]["y"][sl], lw=0.7, color=col, label=f"with control ({pset})")
+        ax.set_ylabel(f"{preset}\ny (V)")
+        ax = axes[i, 1]
+        ax.plot(t, prog.u_ref[sl], lw=0.9, color="0.55", label="u_ref (without control)")
+        for pset, col in zip(PARAMETER_SETS, ("C0", "C3")):
+            ax.plot(t, r[pset]["u"][sl], lw=0.7, color=col, label=f"u ({pset})")
+        ax.set_ylabel("u (V)")
+        for a in axes[i]:
+            for e in EVENT_NAMES:
+                a.axvline(events[e] * h, color="0.85", lw=0.8, zorder=0)
+    axes[0, 0].set_title("Fig. 8: vibration y")
+    axes[0, 1].set_title("command u")
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    axes[0, 1].legend(fontsize=7, loc="upper right")
+    for a in axes[-1]:
+        a.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(out / "fig8.png", dpi=100)
+    plt.close(fig)
+
+    # Fig. 9: spectra of the measured cycle
+    spectra: dict[str, np.ndarray] = {}
+    for preset, r in runs.items():
+        for name in ("without",) + PARAMETER_SETS:
+            seg = r[name]["y"][sl]
+            f, pxx = signal.welch(seg, fs=fs, nperseg=min(512, len(seg)), detrend="constant")
+            spectra["f_Hz"] = f
+            spectra[f"psd_{preset}_{name}_V2_per_Hz"] = pxx
+    cosim.write_csv(out / "spectra.csv", spectra)
+    fig, axes = plt.subplots(1, len(runs), figsize=(5 * len(runs), 3.8), sharey=True)
+    for ax, preset in zip(axes, runs):
+        f = spectra["f_Hz"]
+        ax.semilogy(f, spectra[f"psd_{preset}_without_V2_per_Hz"], color="0.55", lw=0.9,
+                    label="without control")
+        for pset, col in zip(PARAMETER_SETS, ("C0", "C3")):
+            ax.semilogy(f, spectra[f"psd_{preset}_{pset}_V2_per_Hz"], color=col, lw=0.9,
+                        label=f"with control ({pset})")
+        ax.set_xlim(0, 80)
+        ax.set_title(f"Fig. 9: {preset}")
+        ax.set_xlabel("frequency (Hz)")
+    axes[0].set_ylabel("PSD of y (V²/Hz)")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig9.png", dpi=100)
+    plt.close(fig)
+
+    elapsed = time.perf_counter() - t_start
+    lines = ["# Table 2: supervisory adaptive control of the CMM arm vibration (FMUs, fmpy)", "",
+             f"Motion program: {one.describe()}; run {cycles} times in one co-simulation, "
+             f"the last cycle measured (warm); sample period {h * 1e3:g} ms; plant seed {seed}. "
+             "Plant FMUs `CMMPlant_<preset>.fmu`, controller FMU "
+             f"`{cosim.CONTROLLER_FMU}` with the project defaults and with the `paper` preset. "
+             "J = sum of y^2 over the 256 samples from each event (eq. 16), in V^2 of this "
+             "model's accelerometer signal: the absolute values are not comparable with the "
+             "paper's (a different machine and signal scale), the improvements are.", ""]
+    for pset in PARAMETER_SETS:
+        lines += [f"## Table 2 replica, `{pset}` parameters (warm cycle)", ""]
+        lines += event_table(warm[pset]) + [""]
+    lines += ["## Peak-to-peak, settling time and motion delay (warm cycle)", ""]
+    for pset in PARAMETER_SETS:
+        lines += [f"### `{pset}` parameters", ""] + _other_table(warm[pset]) + [""]
+    if cycles > 1:
+        lines += ["## Cold start (first cycle: no model at the first start(+X))", "",
+                  "J improvement per event:", ""]
+        hdr = ["parameters", "preset"] + list(EVENT_NAMES) + ["mean"]
+        crow = []
+        for pset in PARAMETER_SETS:
+            for preset, m in cold[pset].items():
+                v = [m[e]["J_improvement"] for e in EVENT_NAMES]
+                crow.append([pset, preset] + [_pct(x) for x in v] + [_pct(float(np.mean(v)))])
+        lines += cosim.md_table(hdr, crow) + [""]
+    lines += ["## Targets of issue 6 (defaults, warm cycle, every preset)", ""]
+    for text, ok, figures in check_targets(warm["default"]):
+        lines.append(f"- {'MET' if ok else 'NOT MET'}: {text}: {figures}")
+    lines += ["", "For comparison, the `paper` preset against the same targets:", ""]
+    for text, ok, figures in check_targets(warm["paper"]):
+        lines.append(f"- {'met' if ok else 'not met'}: {text}: {figures}")
+    lines += ["", f"Run time: {elapsed:.1f} s "
+              f"({len(runs) * (1 + len(PARAMETER_SETS))} co-simulations of {len(prog.u_ref)} "
+              "samples)."]
+    summary = "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(summary)
+    return summary
