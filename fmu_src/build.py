@@ -23,6 +23,11 @@ RUNPATH ``$ORIGIN``, so that non-Python hosts (C/C++ programs) can load the
 FMU without ``LD_PRELOAD``. Without gcc or patchelf the FMU is built anyway
 and a warning says it works in Python hosts only.
 
+For specs with ``error_status`` (the controller), the pythonfmu binary is then
+renamed ``lib<ID>_pythonfmu.so`` and a C forwarder (``fmu_src/status_forwarder.c``)
+becomes ``<ID>.so``: the call that fails on the Python side returns
+``fmi2Error`` itself (see :class:`fmu_src.fmi_base.ThinSlave`).
+
 The build runs in a fresh interpreter (:func:`build_all` starts it), so the
 modules imported by the builder never leak into the calling process.
 """
@@ -217,6 +222,41 @@ def _patch_binary(fmu: Path, mi: str, shim: Path | None, workdir: Path) -> bool:
     return True
 
 
+def _add_status_forwarder(fmu: Path, mi: str, workdir: Path) -> bool:
+    """Put the C status forwarder in front of the pythonfmu binary (FmuSpec.error_status).
+
+    ``binaries/linux64/<mi>.so`` (pythonfmu, already patched) becomes
+    ``lib<mi>_pythonfmu.so``, and the forwarder built from
+    ``fmu_src/status_forwarder.c`` takes its name. Without gcc the FMU keeps
+    the pythonfmu binary (errors are then refused at the next doStep).
+    """
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        warnings.warn(f"{mi}: no C compiler: no status forwarder, errors are reported at the "
+                      "next doStep (fmi2Discard) in Python hosts only", stacklevel=2)
+        return False
+    inner_name = f"lib{mi}_pythonfmu.so"
+    out = workdir / f"{mi}_forwarder.so"
+    cmd = [gcc, "-shared", "-fPIC", "-O2", f"-DSACFMU_INNER=\"{inner_name}\"", "-o", str(out),
+           str(HERE / "status_forwarder.c"), "-ldl", "-lpthread"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        warnings.warn(f"{mi}: building the status forwarder failed ({r.stderr.strip()}): "
+                      "errors are reported at the next doStep", stacklevel=2)
+        return False
+    arc = f"binaries/linux64/{mi}.so"
+    with zipfile.ZipFile(fmu) as z:
+        entries = [(i, z.read(i.filename)) for i in z.infolist()]
+    tmp = fmu.with_suffix(".fmu.tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for info, data in entries:
+            name = f"binaries/linux64/{inner_name}" if info.filename == arc else info.filename
+            z.writestr(name, data, compress_type=zipfile.ZIP_DEFLATED)
+        z.write(out, arc)
+    os.replace(tmp, fmu)
+    return True
+
+
 def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
     """Build one FMU in this process (see :func:`build_all` for the usual entry point).
 
@@ -277,6 +317,8 @@ def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
         FmuBuilder.build_FMU(script, dest=fmu, project_files=files, documentation_folder=doc)
         shim = _compile_shim(mi, root)
         _patch_binary(fmu, mi, shim, root)
+        if getattr(spec, "error_status", False):
+            _add_status_forwarder(fmu, mi, root)
     return fmu
 
 

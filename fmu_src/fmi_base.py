@@ -255,6 +255,11 @@ class FmuSpec:
         Sample period (s); the DefaultExperiment step size.
     fixed_step : bool
         Reject ``doStep`` with a step size other than ``sample_period``.
+    error_status : bool
+        Give the FMU a C forwarding binary (``fmu_src/status_forwarder.c``)
+        so that a call that fails on the Python side returns ``fmi2Error``
+        (and a warning ``fmi2Warning``) itself, instead of the latched error
+        refused at the next ``doStep`` (see :class:`ThinSlave`).
     stop_time : float
         DefaultExperiment stop time (s).
     author, version, license : str
@@ -268,6 +273,7 @@ class FmuSpec:
     packages: tuple = ()
     sample_period: float = 0.0025
     fixed_step: bool = False
+    error_status: bool = False
     stop_time: float = 1.0
     author: str = "sac-fmu"
     version: str = "0.1.0"
@@ -437,7 +443,9 @@ def documentation_html(spec: FmuSpec) -> str:
 def import_bundled(package: str, vendor_dir: Optional[Path], alias: str) -> Any:
     """Import ``package`` from ``vendor_dir`` privately, or normally if absent.
 
-    The package is imported with its own name (so its absolute imports work),
+    The package and all its modules are imported with their own names (so
+    their absolute imports work; access submodules as attributes, e.g.
+    ``pkg.sac``, not through a lazy package ``__getattr__``),
     with any module of that name already loaded in the process set aside, and
     then moved in ``sys.modules`` to ``alias + "." + name``; the previous
     modules are put back. Several FMUs bundling the same package (and a
@@ -470,6 +478,12 @@ def import_bundled(package: str, vendor_dir: Optional[Path], alias: str) -> Any:
     try:
         importlib.invalidate_caches()
         module = importlib.import_module(package)
+        # every module of the package now, while the vendor folder is on the
+        # path: a lazy import later (PEP 562 __getattr__) would find the
+        # checkout's or an installed copy instead of the bundled one
+        for f in sorted((Path(vendor_dir) / package).glob("*.py")):
+            if f.stem != "__init__":
+                importlib.import_module(f"{package}.{f.stem}")
     finally:
         sys.path.remove(str(vendor_dir))
         loaded = {k: sys.modules.pop(k) for k in list(sys.modules) if mine(k)}
@@ -477,6 +491,10 @@ def import_bundled(package: str, vendor_dir: Optional[Path], alias: str) -> Any:
         for k, m in loaded.items():
             sys.modules[f"{alias}.{k}"] = m
     return module
+
+
+#: Status forwarders loaded in this process, by model identifier.
+_STATUS_LIBS: dict = {}
 
 
 class _Rejected:
@@ -500,6 +518,11 @@ class ThinSlave(Fmi2Slave):
     #: Compensate pythonfmu's stray decrement of the slave module globals
     #: (see :func:`keep_module_globals`); False only in the test showing the fault.
     KEEP_MODULE_GLOBALS: ClassVar[bool] = True
+    #: Parameters set before ``exitInitializationMode`` are only checked one by
+    #: one (type, declared range); the model is built (and the parameter set
+    #: validated as a whole) at ``exitInitializationMode``. False: the model
+    #: is rebuilt on every parameter set (each value checked at once).
+    DEFER_PARAMETER_VALIDATION: ClassVar[bool] = False
 
     # ---------------------------------------------------------------- model hooks
     def _build_model(self, params: dict) -> Any:
@@ -510,9 +533,23 @@ class ThinSlave(Fmi2Slave):
         """Current outputs of the model, dict by FMI name."""
         raise NotImplementedError
 
-    def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> dict:
-        """Advance the model over ``[time, time + h]``; return the outputs at ``time + h``."""
+    def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> Optional[Mapping]:
+        """Advance the model over ``[time, time + h]``; return the outputs at ``time + h``.
+
+        The mapping may hold scalar outputs by FMI name and anything else
+        :meth:`_expand_outputs` turns into FMI names (read lazily, only when
+        an output that is not a key is read or the state is taken). ``None``:
+        the sample was skipped (the adapter logged why), the outputs hold.
+        """
         raise NotImplementedError
+
+    def _expand_outputs(self, raw: Mapping) -> Mapping:
+        """All outputs by FMI name from what :meth:`_model_step` returned."""
+        return raw
+
+    def _check_input(self, var: VarSpec, value: Any) -> Any:
+        """Convert and check an input value at set time (default: type and range)."""
+        return var.check_value(value)
 
     def _apply_tunable(self, model: Any, name: str, value: Any) -> None:
         """Apply a tunable parameter change during the simulation."""
@@ -545,6 +582,11 @@ class ThinSlave(Fmi2Slave):
         self._time = 0.0
         self._pending_error: Optional[str] = None
         self._model: Any = None
+        self._raw_out: Optional[Mapping] = None  # outputs of the last step, not yet expanded
+        self._params_dirty = False
+        self._input_names = tuple(v.name for v in spec.variables if v.causality == "input")
+        self._status_lib: Any = None
+        self._load_status_forwarder()
         for v in spec.variables:
             self.register_variable(self._pythonfmu_variable(v), nested=False)
         self._register_exit_hook()
@@ -567,7 +609,10 @@ class ThinSlave(Fmi2Slave):
                 lib = ctypes.CDLL(str(shim))
                 lib.sacfmu_register_exit_hook.argtypes = [ctypes.c_char_p]
                 lib.sacfmu_register_exit_hook.restype = ctypes.c_int
-                status = lib.sacfmu_register_exit_hook(str(binaries / f"{mi}.so").encode())
+                # with the status forwarder, the pythonfmu binary is renamed
+                inner = binaries / f"lib{mi}_pythonfmu.so"
+                target = inner if inner.is_file() else binaries / f"{mi}.so"
+                status = lib.sacfmu_register_exit_hook(str(target).encode())
                 if status == 1:
                     atexit.register(pin_extension_modules)
                 elif status < 0:
@@ -575,6 +620,31 @@ class ThinSlave(Fmi2Slave):
                               Fmi2Status.warning)
         except Exception as exc:  # noqa: BLE001
             self._log(f"exit hook: {type(exc).__name__}: {exc}", Fmi2Status.warning)
+
+    def _load_status_forwarder(self) -> None:
+        # the C forwarding binary (FmuSpec.error_status) exports
+        # sacfmu_report(level, message): the status of the current FMI call
+        # on this thread is raised to fmi2Warning (1) or fmi2Error (2)
+        try:
+            if not self.SPEC.error_status or not self.resources:
+                return
+            mi = self.SPEC.model_identifier
+            lib = _STATUS_LIBS.get(mi)
+            if lib is None:
+                so = Path(self.resources).parent / "binaries" / "linux64" / f"{mi}.so"
+                if not so.is_file():
+                    return
+                lib = ctypes.PyDLL(str(so))
+                if not hasattr(lib, "sacfmu_report"):
+                    return  # built without gcc: latched errors (Python hosts)
+                lib.sacfmu_report.argtypes = [ctypes.c_int, ctypes.c_char_p]
+                lib.sacfmu_report.restype = None
+                _STATUS_LIBS[mi] = lib
+            self._status_lib = lib
+        except Exception as exc:  # noqa: BLE001
+            self._status_lib = None
+            self._log(f"status forwarder not available ({type(exc).__name__}: {exc}); "
+                      "errors are refused at the next doStep", Fmi2Status.warning)
 
     def _pythonfmu_variable(self, v: VarSpec):
         cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}[v.type]
@@ -584,7 +654,7 @@ class ThinSlave(Fmi2Slave):
             kw["initial"] = Fmi2Initial[v.initial]
         name = v.name
         return cls(name, start=v.start,
-                   getter=lambda n=name: self._values[n],
+                   getter=lambda n=name: self._value(n),
                    setter=lambda x, n=name: self._set_one(self.SPEC.var(n), x), **kw)
 
     def to_xml(self, model_options: Optional[dict] = None) -> Element:  # noqa: D401
@@ -603,19 +673,42 @@ class ThinSlave(Fmi2Slave):
                 if v.causality == "parameter"}
 
     def _inputs(self) -> dict:
-        return {v.name: self._values[v.name] for v in self.SPEC.variables
-                if v.causality == "input"}
+        values = self._values
+        return {n: values[n] for n in self._input_names}
+
+    def _materialize(self) -> None:
+        raw = self._raw_out
+        if raw is not None:
+            self._values.update(self._expand_outputs(raw))
+            self._raw_out = None
+
+    def _value(self, name: str) -> Any:
+        raw = self._raw_out
+        if raw is not None:
+            if name in raw:
+                return raw[name]
+            self._materialize()
+        return self._values[name]
 
     def _log(self, msg: str, status: Fmi2Status) -> None:
+        text = f"[{self.SPEC.model_identifier}:{self.instance_name}] {msg}"
         try:
-            self.log(f"[{self.SPEC.model_identifier}:{self.instance_name}] {msg}", status)
+            self.log(text, status)
         except Exception:  # noqa: BLE001
             pass
+        lib = getattr(self, "_status_lib", None)
+        if lib is not None and status in (Fmi2Status.warning, Fmi2Status.error):
+            try:
+                lib.sacfmu_report(2 if status == Fmi2Status.error else 1, None)
+            except Exception:  # noqa: BLE001
+                pass
 
     def _error(self, where: str, msg: str) -> None:
         text = f"{where}: {msg}"
         self._log(text, Fmi2Status.error)
-        if self._pending_error is None:
+        # without the status forwarder the wrapper returns fmi2OK: latch the
+        # error, the next doStep is refused (fmi2Discard) naming it
+        if getattr(self, "_status_lib", None) is None and self._pending_error is None:
             self._pending_error = text
 
     def _fail(self, where: str, exc: BaseException) -> None:
@@ -639,6 +732,16 @@ class ThinSlave(Fmi2Slave):
 
     def exit_initialization_mode(self) -> None:
         try:
+            if self._params_dirty or self._model is None:
+                try:
+                    model = self._build_model(self._params())
+                    self._model = model
+                    self._raw_out = None
+                    self._values.update(self._model_outputs(model))
+                    self._params_dirty = False
+                except Exception as exc:  # noqa: BLE001
+                    self._model = None
+                    self._fail("exitInitializationMode: invalid parameters", exc)
             self._phase = "step"
             if self._model is None:
                 self._error("exitInitializationMode", "the model could not be created")
@@ -661,9 +764,9 @@ class ThinSlave(Fmi2Slave):
             spec = self.SPEC
             h = float(step_size)
             t = float(current_time)
-            if self._phase != "step":
-                self._log(f"doStep called in state {self._phase!r}, expected after "
-                          "exitInitializationMode", Fmi2Status.error)
+            if self._phase != "step" or self._model is None:
+                self._log(f"doStep called in state {self._phase!r}, expected after a "
+                          "successful exitInitializationMode", Fmi2Status.error)
                 return False
             if not (math.isfinite(h) and h > 0.0):
                 self._log(f"doStep: step size must be > 0, got {h!r}", Fmi2Status.error)
@@ -683,8 +786,9 @@ class ThinSlave(Fmi2Slave):
                           f"time {self._time!r} s", Fmi2Status.error)
                 return False
             outputs = self._model_step(self._model, self._inputs(), t, h)
-            for name, value in outputs.items():
-                self._values[name] = value
+            if outputs is not None:
+                # every step returns all outputs: the previous ones are replaced
+                self._raw_out = outputs
             self._time = t + h
             return True
         except Exception as exc:  # noqa: BLE001
@@ -693,6 +797,9 @@ class ThinSlave(Fmi2Slave):
             return False
 
     def _set_one(self, var: VarSpec, value: Any) -> None:
+        if var.causality == "input" and self._phase != "terminated":
+            self._values[var.name] = self._check_input(var, value)
+            return
         if var.causality == "output" or var.variability == "constant":
             raise ValueError(f"{var.name} is a {var.causality} ({var.variability}) and cannot be set")
         if self._phase == "terminated":
@@ -704,11 +811,16 @@ class ThinSlave(Fmi2Slave):
                                  "exitInitializationMode")
             if self._phase == "step":
                 self._apply_tunable(self._model, var.name, v)
+            elif self.DEFER_PARAMETER_VALIDATION:
+                self._values[var.name] = v
+                self._params_dirty = True
+                return
             else:
                 params = self._params()
                 params[var.name] = v
                 model = self._build_model(params)  # validates the parameter set
                 self._model = model
+                self._raw_out = None
                 self._values[var.name] = v
                 self._values.update(self._model_outputs(model))
                 return
@@ -721,7 +833,7 @@ class ThinSlave(Fmi2Slave):
                 var = self._vars_by_vr[vr]
                 if var.type != typ:
                     raise TypeError(f"value reference {vr} ({var.name}) is a {var.type}, not a {typ}")
-                out.append(conv(self._values[var.name]))
+                out.append(conv(self._value(var.name)))
             except Exception as exc:  # noqa: BLE001
                 self._fail(f"get{typ}(vr={vr!r})", exc)
                 out.append(_BAD_VALUE[typ])
@@ -771,6 +883,7 @@ class ThinSlave(Fmi2Slave):
     # ---------------------------------------------------------------- FMU state
     def capture_state(self) -> dict:
         """The complete FMU state as a plain dict (parameters, time, values, model)."""
+        self._materialize()
         return {
             "time": float(self._time),
             "values": dict(self._values),
@@ -802,8 +915,10 @@ class ThinSlave(Fmi2Slave):
         self._model_set_state(model, state["model"])
         # nothing above changed self: commit
         self._model = model
+        self._raw_out = None
         self._values = checked
         self._time = t
+        self._params_dirty = False
 
     def _get_fmu_state(self):
         try:
@@ -833,12 +948,26 @@ class ThinSlave(Fmi2Slave):
             return bytes(state)
         return b""
 
-    @staticmethod
-    def _fmu_state_from_bytes(data: bytes):
-        # a static method cannot know the class it is called on: the check
-        # against this FMU happens in _set_fmu_state (decode_state validates
-        # magic, version, model identifier, interface fingerprint, checksum)
+    @classmethod
+    def _fmu_state_from_bytes(cls, data: bytes):
+        # called on the (generated) class: the bytes are checked against this
+        # FMU here already (decode_state validates magic, version, model
+        # identifier, interface fingerprint, checksum, payload), so that with
+        # the status forwarder deSerializeFMUstate itself returns fmi2Error;
+        # _set_fmu_state decodes (and checks) again
         try:
-            return bytes(data)
+            raw = bytes(data)
+            spec = getattr(cls, "SPEC", None)
+            if spec is not None:
+                _codec.decode_state(raw, spec.model_identifier, spec.fingerprint)
+            return raw
         except Exception as exc:  # noqa: BLE001
-            return _Rejected(f"{type(exc).__name__}: {exc}")
+            reason = f"{type(exc).__name__}: {exc}"
+            lib = _STATUS_LIBS.get(getattr(getattr(cls, "SPEC", None), "model_identifier", ""))
+            if lib is not None:
+                try:
+                    lib.sacfmu_report(2, f"deSerializeFMUstate: bytes rejected ({reason})"
+                                      .encode("utf-8", "replace")[:400])
+                except Exception:  # noqa: BLE001
+                    pass
+            return _Rejected(reason)
