@@ -4,15 +4,25 @@
 
 1. ``fmpy.validation.validate_fmu`` (modelDescription problems);
 2. a short co-simulation in fmpy (``FMU2Slave``; deterministic inputs);
-3. ``getFMUstate`` / ``setFMUstate`` round trip: the run continues bit-identically;
+3. ``getFMUstate`` / ``setFMUstate`` round trip, twice: the run continues
+   bit-identically both times;
 4. ``serializeFMUstate`` (twice: same bytes) and ``deSerializeFMUstate`` into a
    fresh instance: it continues bit-identically;
-5. corrupted and foreign bytes: rejected (error log line, the next ``doStep``
-   refused with a non-OK status), the state unchanged, the process alive;
-6. the same run in libcosim (libcosimpy, fixed step in integer ns), with the
+5. the serialized state written to a file and restored in a new process: it
+   continues bit-identically;
+6. corrupted, foreign and garbage bytes: rejected with a non-OK status
+   (at ``deSerializeFMUstate``/``setFMUstate`` when the FMU has the status
+   forwarder, otherwise by refusing the next ``doStep``), an error log line,
+   the state unchanged, the process alive;
+7. two instances stepped alternately in one process: each equals the run of a
+   single instance;
+8. for an FMU that cannot handle variable step sizes: a step of twice the
+   default step is refused with a non-OK status and a log line naming both
+   step sizes;
+9. the same run in libcosim (libcosimpy, fixed step in integer ns), with the
    outputs compared with fmpy's.
 
-Steps 2-6 run in a child process, so that a crash of the FMU is reported as a
+Steps 2-9 run in a child process, so that a crash of the FMU is reported as a
 failed check instead of killing the caller.
 """
 from __future__ import annotations
@@ -202,13 +212,16 @@ def _worker(path: Path) -> dict:
     checks.append(dict(name=f"co-simulation in fmpy ({n} steps of {h!r} s)", ok=finite,
                        detail="" if finite else "non-finite outputs"))
 
-    # 3. get/set state round trip
+    # 3. get/set state round trip, twice
     state = fmu.getFMUstate()
     seg_a = run.run(fmu, n, n)
     fmu.setFMUstate(state)
     seg_b = run.run(fmu, n, n)
-    same = bool(np.array_equal(_bits(seg_a), _bits(seg_b)))
-    checks.append(dict(name="getFMUstate/setFMUstate: continues bit-identically", ok=same,
+    fmu.setFMUstate(state)
+    seg_b2 = run.run(fmu, n, n)
+    same = bool(np.array_equal(_bits(seg_a), _bits(seg_b))
+                and np.array_equal(_bits(seg_a), _bits(seg_b2)))
+    checks.append(dict(name="getFMUstate/setFMUstate twice: continues bit-identically", ok=same,
                        detail="" if same else "outputs differ after setFMUstate"))
 
     # 4. serialize / deserialize into a fresh instance
@@ -228,38 +241,91 @@ def _worker(path: Path) -> dict:
     fresh.terminate()
     fresh.freeInstance()
 
-    # 5. corrupted and foreign bytes
+    # 5. serialized to a file, restored in a new process
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="sacfmu_validate_") as td:
+        blob_file = Path(td) / "state.bin"
+        blob_file.write_bytes(raw1)
+        r = subprocess.run([sys.executable, "-m", "fmu_src.validate", "--restore", str(path),
+                            str(blob_file), str(n)], capture_output=True, text=True, timeout=300)
+    try:
+        hexrows = json.loads(r.stdout.strip().splitlines()[-1])
+        rows = np.array([[int(x, 16) for x in row] for row in hexrows], dtype=np.uint64)
+        same = r.returncode == 0 and bool(np.array_equal(rows, _bits(seg_a)))
+        detail = "" if same else "outputs differ in the new process"
+    except (IndexError, ValueError) as exc:
+        same, detail = False, f"restore process failed ({r.returncode}): {r.stderr.strip()[-400:]}"
+    checks.append(dict(name="serialized state restored from a file in a new process: continues "
+                            "bit-identically", ok=same, detail=detail))
+
+    # 6. corrupted and foreign bytes
     bad = bytearray(raw1)
     bad[len(bad) // 2] ^= 0x10
     mid = md.coSimulation.modelIdentifier
     foreign = state_codec.encode_state({"x": 1.0}, mid + "_other", "0" * 20)
     outcomes = []
-    for label, blob in (("corrupted", bytes(bad)), ("foreign", foreign), ("garbage", b"\x00" * 7)):
+    for label, blob in (("corrupted", bytes(bad)), ("foreign", foreign), ("garbage", b"\x00" * 7),
+                        ("truncated", raw1[:-1])):
         fmu.setFMUstate(state)
         nlog = len(logs.messages)
+        at = ""
         try:
             s = fmu.deSerializeFMUstate(blob)
-            fmu.setFMUstate(s)
-            fmu.freeFMUstate(s)
         except FMICallException as exc:
-            outcomes.append((label, f"rejected at set ({exc})", True))
-        refused = False
-        run.set_inputs(fmu, n)
-        try:
-            fmu.doStep(n * h, h)
-        except FMICallException:
-            refused = True
+            s, at = None, f"deSerializeFMUstate status {exc.status}"
+        if s is not None:
+            try:
+                fmu.setFMUstate(s)
+            except FMICallException as exc:
+                at = f"setFMUstate status {exc.status}"
+            fmu.freeFMUstate(s)
+        if not at:
+            # no status forwarder: the error is latched, the next doStep refused
+            run.set_inputs(fmu, n)
+            try:
+                fmu.doStep(n * h, h)
+            except FMICallException as exc:
+                at = f"next doStep refused, status {exc.status}"
         logged = any(st >= 3 for st, _ in logs.messages[nlog:])
         seg = run.run(fmu, n, n)  # the state must be the one set before the bad bytes
         unchanged = bool(np.array_equal(_bits(seg), _bits(seg_a)))
-        outcomes.append((label, f"refused={refused} logged={logged} unchanged={unchanged}",
-                         refused and logged and unchanged))
+        outcomes.append((label, f"{at or 'NOT rejected'}, logged={logged}, "
+                                f"unchanged={unchanged}", bool(at) and logged and unchanged))
     ok = all(o[2] for o in outcomes)
     checks.append(dict(name="corrupted/foreign bytes rejected, state unchanged, process alive",
                        ok=ok, detail="; ".join(f"{a}: {b}" for a, b, _ in outcomes)))
     fmu.freeFMUstate(state)
     fmu.terminate()
     fmu.freeInstance()
+
+    # 7. two instances, stepped alternately
+    f1 = _fmpy_instance(path, unzipdir, md, "validate_c", logs)
+    f2 = _fmpy_instance(path, unzipdir, md, "validate_d", logs)
+    r1, r2 = [], []
+    for k in range(n):
+        r1 += run.run(f1, k, 1)
+        r2 += run.run(f2, k, 1)
+    same = bool(np.array_equal(_bits(r1), _bits(first)) and np.array_equal(_bits(r2), _bits(first)))
+    checks.append(dict(name="two instances in one process do not disturb each other", ok=same,
+                       detail="" if same else "alternately stepped instances differ from one alone"))
+
+    # 8. a step other than the default step, for a fixed-step FMU
+    if md.coSimulation.canHandleVariableCommunicationStepSize is False or \
+            str(md.coSimulation.canHandleVariableCommunicationStepSize).lower() == "false":
+        nlog = len(logs.messages)
+        try:
+            f1.doStep(n * h, 2 * h)
+            refused = False
+        except FMICallException:
+            refused = True
+        named = any(repr(h) in m and repr(2 * h) in m for _, m in logs.messages[nlog:])
+        checks.append(dict(name="communication step other than the sample period refused",
+                           ok=refused and named,
+                           detail=f"refused={refused}, log names both steps={named}"))
+    for f in (f1, f2):
+        f.terminate()
+        f.freeInstance()
 
     # 6. libcosim
     try:
@@ -367,7 +433,34 @@ def validate_fmu_file(path: Path) -> ValidationReport:
     return report
 
 
+def _restore_worker(path: Path, blob_file: Path, n: int) -> list:
+    """Deserialize a state from a file into a fresh instance; run ``n`` steps from sample ``n``.
+
+    Returns the Real outputs as hex strings of their bit patterns.
+    """
+    from fmpy import extract, read_model_description
+
+    md = read_model_description(str(path))
+    h = float(md.defaultExperiment.stepSize) if md.defaultExperiment and \
+        md.defaultExperiment.stepSize else 0.0025
+    inputs = input_signals(md, 3 * n + 2)
+    run = _Runner(md, inputs, h)
+    fmu = _fmpy_instance(path, extract(str(path)), md, "validate_restore", _Logs())
+    st = fmu.deSerializeFMUstate(Path(blob_file).read_bytes())
+    fmu.setFMUstate(st)
+    rows = run.run(fmu, n, n)
+    fmu.freeFMUstate(st)
+    fmu.terminate()
+    fmu.freeInstance()
+    return [[format(int(x), "x") for x in row] for row in _bits(rows)]
+
+
 if __name__ == "__main__":  # worker entry point
+    if len(sys.argv) == 5 and sys.argv[1] == "--restore":
+        out = _restore_worker(Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4]))
+        sys.stdout.flush()
+        print(json.dumps(out))
+        sys.exit(0)
     if len(sys.argv) == 3 and sys.argv[1] == "--worker":
         out = _worker(Path(sys.argv[2]))
         sys.stdout.flush()
