@@ -4,7 +4,8 @@ Public names: :class:`PlantParameters` (all physical parameters, documented),
 :data:`PRESETS` (arm extension of the preset FMUs), :class:`CMMPlant` (the
 simulated plant, exact zero-order-hold stepping), :data:`PlantOutputs`,
 :func:`linear_model` (continuous-time LTI model for design and references) and
-:func:`simulate` (open-loop runs).
+:func:`simulate` (open-loop runs); :mod:`plant_models.beam` (tip-mass
+cantilever, the source of the first arm mode's participation).
 """
 from .parameters import PRESETS, STANDARD_GRAVITY, PlantParameters
 from .cmm_plant import (

@@ -26,7 +26,11 @@ accelerations::
 i.e. ``a_p(s) = a_c(s) [1 - sum_i p_i c_i s^2 / (s^2 + 2 zeta_i w_i s + w_i^2)]``:
 the quasi-static part of each mode cancels, so at low frequency the probe
 follows the carriage, and a constant command gives no steady acceleration
-(B(1) = 0, notes). The anti-aliasing filter is a 2nd-order Butterworth::
+(B(1) = 0, notes). ``p_i = phi_i(probe) Gamma_i`` is the mode's tip factor
+(:mod:`plant_models.beam`): it can have either sign, and a truncated set of
+modes obeys no sum rule (only the sum over all modes is 1); the first bending
+mode's is 1.167 (tip-mass cantilever).
+The anti-aliasing filter is a 2nd-order Butterworth::
 
     z'' + sqrt(2) w_f z' + w_f^2 z = w_f^2 a_p
     y = S z / g + bias + noise_k                     (S = 1 V/g, g = 9.80665 m/s^2)

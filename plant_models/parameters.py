@@ -18,6 +18,10 @@ Sources used in the field comments below:
   ``f ~ sqrt(EI / (m L^3))`` (tip mass dominant, ``L^-1.5``) to
   ``f ~ sqrt(EI / (rho A L^4))`` (uniform beam, ``L^-2``); machine-tool and
   CMM structures have modal damping ratios ``zeta ~ 0.01 .. 0.03``.
+* **beam** -- :mod:`plant_models.beam`: the Euler-Bernoulli cantilever with a
+  tip mass (frequency equation solved with ``scipy.optimize.brentq``), the
+  source of the first bending mode's participation (tip factor
+  ``phi_1(L) Gamma_1``) and of its length exponent.
 * **judgement** -- values the paper does not give, chosen to be typical of
   a moving-carriage CMM and to reproduce the paper's qualitative facts.
 """
@@ -27,7 +31,17 @@ import math
 from dataclasses import dataclass
 from typing import Dict, Tuple
 
-__all__ = ["PlantParameters", "PRESETS", "STANDARD_GRAVITY"]
+from .beam import cantilever_tip_mass_tip_factors, length_exponent
+
+__all__ = [
+    "PlantParameters",
+    "PRESETS",
+    "STANDARD_GRAVITY",
+    "ARM_TIP_MASS_RATIO",
+    "ARM_BENDING_TIP_FACTOR",
+    "ARM_BENDING_EXPONENT",
+    "MAX_PARTICIPATION",
+]
 
 #: Standard gravity [m/s^2] (CGPM 1901), used for the 1000 mV/g sensitivity.
 STANDARD_GRAVITY: float = 9.80665
@@ -35,6 +49,29 @@ STANDARD_GRAVITY: float = 9.80665
 #: ``arm_extension`` of the preset plant FMUs (CONTRACT.md: CMMPlant_retracted,
 #: CMMPlant_mid, CMMPlant_extended).
 PRESETS: Dict[str, float] = {"retracted": 0.0, "mid": 0.5, "extended": 1.0}
+
+#: Tip-mass ratio ``mu = M / (m L_e)`` of the arm at full extension (judgement):
+#: a light box-section arm (aluminium, 100 x 100 mm, 5 mm wall: about 5 kg/m,
+#: 6.6 kg over the 1.3 m overhang) carrying at its end the probe head with
+#: probe and extension, the wrist/end plate and the cable loop (about 4 kg):
+#: ``mu = 4 / 6.6 = 0.6``. (A steel arm or a heavier head would move it to
+#: 0.3-2; the tip factor then changes between 1.26 and 1.06.)
+ARM_TIP_MASS_RATIO: float = 0.6
+_ARM_LENGTHS = (0.5, 1.3)  # default overhangs [m], as in PlantParameters below
+
+#: Tip factor ``phi_1(L) Gamma_1`` of the arm's first bending mode at the probe
+#: (tip-mass Euler-Bernoulli cantilever, :mod:`plant_models.beam`), 1.167.
+ARM_BENDING_TIP_FACTOR: float = round(float(
+    cantilever_tip_mass_tip_factors(ARM_TIP_MASS_RATIO, 1)[1][0]), 4)
+
+#: Exponent of ``f_1 ~ L^-p`` for the same beam with the tip mass fixed
+#: (``M = mu m L_e``) between the default overhangs, 1.60.
+ARM_BENDING_EXPONENT: float = round(length_exponent(
+    ARM_TIP_MASS_RATIO * _ARM_LENGTHS[1], 1.0, _ARM_LENGTHS[0], _ARM_LENGTHS[1]), 3)
+
+#: Sanity bound on ``|p_i|`` of a mode at the probe (above the largest
+#: cantilever tip factor, 1.566); see ``arm_mode_participation``.
+MAX_PARTICIPATION: float = 2.0
 
 
 def _finite(name: str, value: float) -> float:
@@ -120,21 +157,50 @@ class PlantParameters:
         low mode (judgement: a 1.3 m box-section ram with the probe head at
         its tip; it moves above the 50 Hz filter when retracted).
     arm_mode_exponents : tuple of float
-        Exponents p_i of the length scaling ``f_i(e) = f_i,ext (L_e / L(e))^p_i``
-        (notes/textbook: 1.5 for the tip-mass dominated first bending mode,
-        2.0 for the higher modes where distributed mass dominates).
+        Exponents p_i of the length scaling ``f_i(e) = f_i,ext (L_e / L(e))^p_i``.
+        Mode 1 (bending): derived from the tip-mass cantilever
+        (:func:`plant_models.beam.length_exponent`) for the probe head of
+        fixed mass ``M = ARM_TIP_MASS_RATIO m L_e`` between the default
+        overhangs 0.5 m and 1.3 m: ``p_1 = 1.60`` (between the notes' 1.5, tip
+        mass dominant, and 2, uniform beam). Modes 2-4: 2.0 (notes/textbook:
+        distributed mass dominates).
     arm_mode_damping : tuple of float
         Modal damping ratios (textbook: 0.01-0.03 for CMM structures; the
         ringing lasts about 1 s at 20-30 Hz). Default (0.02, 0.015, 0.015, 0.015).
     arm_mode_participation : tuple of float
         Participation ``p_i = phi_i(probe) Gamma_i`` of each arm mode in the
-        X acceleration at the probe under carriage (base) acceleration;
-        ``sum p_i <= 1`` (for a cantilever the full set sums to 1; the rest
-        is the quasi-static part). Independent of the length for a given
-        mode shape (textbook: base-excited cantilever). Default
-        (0.30, 0.16, 0.13, 0.11) (judgement: the first mode dominates; the
-        Fig. 3 peaks stand 15-20 dB above their surroundings in a Welch
-        spectrum of a move, as in Fig. 3).
+        absolute X acceleration at the probe under carriage (base)
+        acceleration, ``a_p = a_c [1 - sum_i p_i s^2 / (s^2 + 2 zeta_i w_i s + w_i^2)]``.
+        Mode 1 (14 Hz, first horizontal bending of the arm): the tip factor
+        of an Euler-Bernoulli cantilever with a tip mass,
+        ``p_1 = 1.167`` for ``mu = ARM_TIP_MASS_RATIO = 0.6``
+        (:func:`plant_models.beam.cantilever_tip_mass_tip_factors`; 1.566
+        for a bare uniform beam, -> 1 for a dominant tip mass). It is taken at
+        full extension and held for all extensions (mu(L) = M/(m L) rises to
+        1.56 retracted, where ``p_1`` would be 1.07; the mode is then at 64 Hz,
+        above the filter). The higher bending modes of the same beam (mode 2
+        at 8.8 x f_1 = 124 Hz extended, tip factor -0.22, and above) are not
+        modelled: above the 50 Hz filter, their in-band (quasi-static)
+        contribution ``|p_i| (f / f_i)^2`` is below 2 % at 34 Hz.
+        Modes 2-4 (21.2, 26.5, 34.2 Hz, Fig. 3) are not bending harmonics
+        (those would be at 6.3-8.8 x and 17.5-27 x f_1) but other arm/ram
+        modes that couple into X at the probe (torsion with the probe offset
+        from the arm axis, rocking of the ram in its bearing, coupled Y/Z
+        modes); their X participation is a fraction of the bending mode's,
+        (0.16, 0.13, 0.11) (judgement: the peaks stand about 15 dB above their
+        surroundings in a Welch spectrum of a move, as in Fig. 3). Their sign
+        is not fixed by theory; the same sign as mode 1 is chosen because an
+        opposite sign on the 21.2 Hz mode puts an anti-resonance next to it
+        and leaves a peak of only ~5 dB, unlike Fig. 3.
+        Requirement (validated): each ``p_i`` finite with ``|p_i| <= 2``
+        (any sign). A truncated set of modes has no sum rule: only the
+        infinite sum over all modes is 1 (completeness for a rigid unit
+        displacement); modes far above the band contribute only
+        ``p_i (w / w_i)^2`` and are left out. The bound 2 is a sanity bound
+        above the largest tip factor of a cantilever (1.566, uniform beam
+        mode 1); for a sensor point carrying the lumped mass fraction
+        ``mu / (1 + mu)`` of the structure, Cauchy-Schwarz gives
+        ``|phi_i Gamma_i| <= sqrt((1 + mu) / mu)`` (1.63 at mu = 0.6).
     drive_mode_frequency : float
         Natural frequency [Hz] of the drive (belt / guide) mode, 30.8 Hz
         (paper Fig. 4; notes: a drive effect, present in +X only).
@@ -143,7 +209,11 @@ class PlantParameters:
         Damping ratio of the drive mode, default 0.02 (textbook range).
     drive_mode_participation : float
         Participation of the drive mode in the probe acceleration when it is
-        fully coupled (moving +X). Default 0.08 (judgement).
+        fully coupled (moving +X); finite, ``|p_d| <= 2`` as above. Default
+        0.12 (judgement: the Fig. 4 peak stands 5-7 dB above its surroundings
+        moving +X, retracted and extended, and is absent moving -X; with 0.08
+        it fell to 3.4 dB retracted once the first mode's participation was
+        corrected).
     direction_velocity : float
         Velocity scale v_d [m/s] of the smooth direction switch of the drive
         coupling ``c(v) = (1 + tanh(v / v_d)) / 2`` (1 moving +X, 0 moving -X).
@@ -168,12 +238,12 @@ class PlantParameters:
     arm_length_retracted: float = 0.5
     arm_length_extended: float = 1.3
     arm_mode_frequencies_extended: Tuple[float, ...] = (14.0, 21.2, 26.5, 34.2)
-    arm_mode_exponents: Tuple[float, ...] = (1.5, 2.0, 2.0, 2.0)
+    arm_mode_exponents: Tuple[float, ...] = (ARM_BENDING_EXPONENT, 2.0, 2.0, 2.0)
     arm_mode_damping: Tuple[float, ...] = (0.02, 0.015, 0.015, 0.015)
-    arm_mode_participation: Tuple[float, ...] = (0.30, 0.16, 0.13, 0.11)
+    arm_mode_participation: Tuple[float, ...] = (ARM_BENDING_TIP_FACTOR, 0.16, 0.13, 0.11)
     drive_mode_frequency: float = 30.8
     drive_mode_damping: float = 0.02
-    drive_mode_participation: float = 0.08
+    drive_mode_participation: float = 0.12
     direction_velocity: float = 0.001
     filter_cutoff: float = 50.0
     accelerometer_sensitivity: float = 1.0
@@ -221,20 +291,20 @@ class PlantParameters:
         for i, z in enumerate(self.arm_mode_damping):
             if not 0.0 < z < 1.0:
                 raise ValueError(f"arm_mode_damping[{i}] must be in (0, 1), got {z!r}")
+        # finite (checked above) and within the sanity bound; any sign, no sum rule
         for i, p in enumerate(self.arm_mode_participation):
-            if not p >= 0.0:
-                raise ValueError(f"arm_mode_participation[{i}] must be >= 0, got {p!r}")
+            if not abs(p) <= MAX_PARTICIPATION:
+                raise ValueError(
+                    f"arm_mode_participation[{i}] must be in [-{MAX_PARTICIPATION}, "
+                    f"{MAX_PARTICIPATION}] (a probe tip factor phi_i Gamma_i), got {p!r}"
+                )
         if not 0.0 < self.drive_mode_damping < 1.0:
             raise ValueError(f"drive_mode_damping must be in (0, 1), got {self.drive_mode_damping!r}")
-        if not self.drive_mode_participation >= 0.0:
+        if not abs(_finite("drive_mode_participation", self.drive_mode_participation)) \
+                <= MAX_PARTICIPATION:
             raise ValueError(
-                f"drive_mode_participation must be >= 0, got {self.drive_mode_participation!r}"
-            )
-        total = sum(self.arm_mode_participation) + self.drive_mode_participation
-        if not total <= 1.0:
-            raise ValueError(
-                "arm_mode_participation and drive_mode_participation must sum to <= 1 "
-                f"(modal participation at the probe), got {total!r}"
+                f"drive_mode_participation must be in [-{MAX_PARTICIPATION}, "
+                f"{MAX_PARTICIPATION}], got {self.drive_mode_participation!r}"
             )
 
     # ------------------------------------------------------------------

@@ -200,22 +200,26 @@ def test_non_finite_or_misshaped_increments_rejected_without_state_change():
 @pytest.mark.xfail(
     strict=True,
     reason="paper Fig. 3 suggests more modes (a higher order) with the arm extended; on the "
-    "project's CMMPlant model (this input, seed, noise_std 2 mV) the F-test accepts a HIGHER "
-    "mean order retracted (7.9) than extended (7.3), and the comparison flips with noise level "
-    "and input (results/bench_identifier.md section 5): the accepted order is the number of ARX "
-    "parameters the sampled servo + modes + filter response needs at the given SNR; the "
-    "retracted modes (59-231 Hz) sit near the 50 Hz filter and Nyquist. Reported to the lead.",
+    "project's CMMPlant (first bending participation 1.167 from the tip-mass cantilever, "
+    "plant_models.beam) with the motion program's moves (u = 1 V for 1 s, 0 for 1 s, "
+    "noise_std 2 mV, bias 0) the F-test accepts a LOWER order extended than retracted, for "
+    "every seed tried (1-4): mean accepted order after the first move, n_max = 8: retracted "
+    "7.1-7.8, mid 4.7-5.1, extended 4.5-4.9 (median 8 / 4-5 / 3-4); n_max = 16: retracted "
+    "10.9-12.5, mid 5.4-7.3, extended 5.3-5.7 (median 10-11 / 4-5 / 3-4). With a 0.2 V PRBS "
+    "dither on a 1 V move (seed 1): 7.97 retracted, 7.96 extended. The accepted order is the "
+    "number of ARX parameters the sampled servo + delay + filter (+ modes) response needs at "
+    "the given SNR: extended, one lightly damped 14 Hz mode dominates and a low order fits it; "
+    "retracted, the short servo/filter pulse with a fractional delay needs many. Reported to "
+    "the lead.",
 )
 def test_on_plant_extended_arm_gives_higher_order_than_retracted():
     plant_models = pytest.importorskip("plant_models")
-    T = 3000
-    rng = np.random.default_rng(0)
-    # moving +X (1 V) with a PRBS dither of 0.2 V: exercises arm and drive modes
-    u = 1.0 + 0.2 * np.sign(rng.standard_normal(T // 4)).repeat(4)
+    # the motion program's moves as the controller sees them: 1 V for 1 s, 0 for 1 s
+    u = np.tile(np.r_[np.ones(400), np.zeros(400)], 6)
     mean_order = {}
     for e in (0.0, 1.0):
         params = plant_models.PlantParameters(arm_extension=e, seed=1, sensor_bias=0.0)
         y = plant_models.simulate(params, u, 0.0025)["y"]
         acc = run_orders(y, u, n_init=2)
-        mean_order[e] = acc[1000:].mean()
+        mean_order[e] = acc[800:].mean()
     assert mean_order[1.0] > mean_order[0.0]

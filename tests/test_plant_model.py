@@ -3,7 +3,10 @@
 References: the paper's peak frequencies (section 3.2, Figs. 3 and 4) and its
 scale facts (1000 mV/g, B(1) ~ 0); ``numpy.random.default_rng(seed)`` for the
 noise sequence; eigenvalues of the continuous matrices for the mode
-frequencies; the ODE derivative ``A x + B u`` for state continuity.
+frequencies; the ODE derivative ``A x + B u`` for state continuity; for the
+tip-mass cantilever (:mod:`plant_models.beam`) the uniform-beam values of the
+literature (Blevins), the Rayleigh limit of a dominant tip mass and a
+finite-element beam (Hermite elements, ``scipy.linalg.eigh``).
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ import pytest
 import scipy.linalg
 from scipy.signal import find_peaks, welch
 
+from plant_models import beam
 from plant_models import (
     PRESETS,
     CMMPlant,
@@ -286,7 +290,11 @@ def test_bad_inputs_rejected(call, match):
         (dict(servo_delay=-0.001), r"servo_delay must be >= 0 s, got -0.001"),
         (dict(arm_mode_damping=(0.02, 0.02)), r"arm_mode_damping must have 4 entries"),
         (dict(arm_mode_damping=(0.02, 0.02, 0.02, 1.5)), r"arm_mode_damping\[3\] must be in \(0, 1\), got 1.5"),
-        (dict(arm_mode_participation=(0.5, 0.5, 0.5, 0.5)), r"sum to <= 1"),
+        (dict(arm_mode_participation=(2.5, 0.1, 0.1, 0.1)),
+         r"arm_mode_participation\[0\] must be in \[-2.0, 2.0\] \(a probe tip factor"),
+        (dict(arm_mode_participation=(1.2, 0.1, float("nan"), 0.1)),
+         r"arm_mode_participation\[2\] must be finite, got nan"),
+        (dict(drive_mode_participation=-2.1), r"drive_mode_participation must be in \[-2.0, 2.0\]"),
         (dict(filter_cutoff=0.0), r"filter_cutoff must be > 0, got 0.0"),
     ],
 )
@@ -299,3 +307,85 @@ def test_parameters_frozen():
     p = PlantParameters()
     with pytest.raises(Exception):
         p.noise_std = 1.0  # type: ignore[misc]
+
+
+# ---------------------------------------------------------------- tip-mass cantilever
+def _fe_cantilever(mu: float, n_el: int = 60):
+    """Independent reference: Hermite-cubic Euler-Bernoulli elements (EI = m = L = 1),
+    clamped at 0, point mass ``mu`` at 1; returns beta_i = omega_i^(1/2) and the tip
+    factors phi_i(1) Gamma_i of the mass-normalised modes."""
+    le = 1.0 / n_el
+    k = np.array([[12, 6 * le, -12, 6 * le], [6 * le, 4 * le ** 2, -6 * le, 2 * le ** 2],
+                  [-12, -6 * le, 12, -6 * le], [6 * le, 2 * le ** 2, -6 * le, 4 * le ** 2]]) / le ** 3
+    m = le / 420.0 * np.array([[156, 22 * le, 54, -13 * le], [22 * le, 4 * le ** 2, 13 * le, -3 * le ** 2],
+                               [54, 13 * le, 156, -22 * le], [-13 * le, -3 * le ** 2, -22 * le, 4 * le ** 2]])
+    nd = 2 * (n_el + 1)
+    K = np.zeros((nd, nd))
+    M = np.zeros((nd, nd))
+    for j in range(n_el):
+        K[2 * j: 2 * j + 4, 2 * j: 2 * j + 4] += k
+        M[2 * j: 2 * j + 4, 2 * j: 2 * j + 4] += m
+    M[-2, -2] += mu
+    w2, V = scipy.linalg.eigh(K[2:, 2:], M[2:, 2:])
+    rigid = np.zeros(nd - 2)
+    rigid[0::2] = 1.0
+    gamma = V.T @ M[2:, 2:] @ rigid
+    return w2 ** 0.25, V[-2, :] * gamma
+
+
+def test_uniform_cantilever_limits():
+    # mu = 0: beta = 1.8751, 4.6941, 7.8548 (ratios 1 : 6.267 : 17.55), tip factors
+    # 1.566, -0.867, 0.509, -0.364 (Blevins; alternating, only the infinite sum is 1)
+    b, r = beam.cantilever_tip_mass_tip_factors(0.0, 4)
+    np.testing.assert_allclose(b[:3], [1.8751041, 4.6940911, 7.8547574], rtol=1e-7)
+    np.testing.assert_allclose((b[1:3] / b[0]) ** 2, [6.267, 17.55], rtol=1e-3)
+    np.testing.assert_allclose(r, [1.566, -0.867, 0.509, -0.364], atol=1.5e-3)
+
+
+def test_dominant_tip_mass_limit():
+    # mu -> inf: one degree of freedom, tip factor -> 1, higher modes -> 0, and the
+    # Rayleigh frequency beta_1^4 = 3 / (mu + 0.2357) (Blevins)
+    for mu in (100.0, 1000.0):
+        b, r = beam.cantilever_tip_mass_tip_factors(mu, 3)
+        assert abs(r[0] - 1.0) < 1.0 / mu
+        assert np.all(np.abs(r[1:]) < 1.0 / mu)
+        assert b[0] ** 4 == pytest.approx(3.0 / (mu + 0.2357), rel=1e-3 / mu)
+
+
+@pytest.mark.parametrize("mu", [0.3, 0.6, 2.0])
+def test_tip_mass_cantilever_matches_finite_elements(mu):
+    b, r = beam.cantilever_tip_mass_tip_factors(mu, 4)
+    b_fe, r_fe = _fe_cantilever(mu)
+    np.testing.assert_allclose(b, b_fe[:4], rtol=1e-6)
+    np.testing.assert_allclose(r, r_fe[:4], rtol=1e-4, atol=1e-5)
+    # the first mode's participation lies between the tip-mass and bare-beam limits
+    assert 1.0 < r[0] < 1.566
+
+
+def test_default_participation_and_exponent_come_from_the_beam():
+    from plant_models.parameters import ARM_TIP_MASS_RATIO
+    p = PlantParameters()
+    _, r_fe = _fe_cantilever(ARM_TIP_MASS_RATIO)
+    assert p.arm_mode_participation[0] == pytest.approx(r_fe[0], rel=1e-3)
+    # fixed tip mass M = mu m L_e: f_1 ~ beta_1(mu(L))^2 / L^2 between the two overhangs
+    L_r, L_e = p.arm_length_retracted, p.arm_length_extended
+    b_e = _fe_cantilever(ARM_TIP_MASS_RATIO)[0][0]
+    b_r = _fe_cantilever(ARM_TIP_MASS_RATIO * L_e / L_r)[0][0]
+    f_ratio = (b_r / L_r) ** 2 / (b_e / L_e) ** 2
+    f_model = PlantParameters(arm_extension=0.0).arm_mode_frequencies()[0] / p.arm_mode_frequencies()[0]
+    assert f_model == pytest.approx(f_ratio, rel=1e-3)
+    assert 1.5 < p.arm_mode_exponents[0] < 2.0
+
+
+def test_negative_participation_is_a_valid_mode():
+    # no sign or sum constraint: a mode with p < 0 is accepted and enters y with its sign
+    base = PlantParameters(noise_std=0.0, sensor_bias=0.0)
+    neg = PlantParameters(noise_std=0.0, sensor_bias=0.0,
+                          arm_mode_participation=(1.1667, -0.16, 0.13, 0.11))
+    zero = PlantParameters(noise_std=0.0, sensor_bias=0.0,
+                           arm_mode_participation=(1.1667, 0.0, 0.13, 0.11))
+    u = np.r_[np.ones(200), np.zeros(200)]
+    y_b, y_n, y_0 = (simulate(q, u, H)["y"] for q in (base, neg, zero))
+    # the output is linear in p_2: the mode-2 part flips sign
+    np.testing.assert_allclose(y_n - y_0, -(y_b - y_0), rtol=0, atol=1e-12)
+    assert np.max(np.abs(y_b - y_0)) > 1e-3
