@@ -12,6 +12,7 @@ from typing import Sequence
 SCENARIOS = {
     "open-loop": "scenarios.open_loop",
     "table2": "scenarios.table2",
+    "baselines": "scenarios.baselines",
 }
 
 

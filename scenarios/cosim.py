@@ -36,7 +36,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueRe
 
 __all__ = ["FmuInstance", "CosimError", "progress", "closed_loop", "open_loop",
            "PLANT_FMUS", "CONTROLLER_FMU", "controller_start_values", "open_plant",
-           "open_controller", "run_uncontrolled", "run_controlled", "write_csv", "md_table"]
+           "open_controller", "controller_capacity", "run_uncontrolled", "run_controlled", "write_csv", "md_table"]
 
 
 class CosimError(RuntimeError):
@@ -362,6 +362,8 @@ def open_controller(dist: Path, values: Mapping[str, object], name: str = "sac")
         The controller FMU is not built (run ``sac-fmu build``).
     KeyError
         A parameter in ``values`` is not a variable of the FMU.
+    ValueError
+        ``values["n_max"]`` exceeds the FMU's build capacity.
     """
     path = Path(dist) / CONTROLLER_FMU
     if not path.exists():
@@ -370,7 +372,18 @@ def open_controller(dist: Path, values: Mapping[str, object], name: str = "sac")
     missing = sorted(set(values) - declared)
     if missing:
         raise KeyError(f"{path.name} has no parameter(s) {missing}")
+    cap = controller_capacity(dist)
+    need = int(values.get("n_max", 0))
+    if need > cap:
+        raise ValueError(f"n_max = {need} exceeds the capacity {cap} of {path}: rebuild the "
+                         f"FMUs with `sac-fmu build --n-max {need}`")
     return FmuInstance(path, name, values)
+
+
+def controller_capacity(dist: Path) -> int:
+    """Build capacity of the controller FMU of ``dist`` (number of ``a[i]`` outputs)."""
+    md = read_model_description(str(Path(dist) / CONTROLLER_FMU))
+    return sum(1 for v in md.modelVariables if v.name.startswith("a["))
 
 
 def run_uncontrolled(dist: Path, preset: str, u_ref: np.ndarray, h: float, seed: int = 0,

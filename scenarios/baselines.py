@@ -1,0 +1,217 @@
+"""Scenario ``baselines``: the adaptive controller against simpler controllers.
+
+The Table 2 experiment (:mod:`scenarios.table2`: same motion program, two
+cycles, the last one measured, same plant seed) at the three arm presets,
+for each controller:
+
+``no control``
+    The plant driven by ``u = u_ref`` (the reference of every improvement).
+``paper``
+    The controller FMU with the paper's section 3.3 values (preset ``paper``).
+``RLS + minimum variance``
+    The earlier approach: the controller FMU as fixed-order RLS (order
+    ``n_init = n_max`` of the defaults, order changes switched off by
+    ``order_persistence`` = ``order_persistence_down`` = 100000) with
+    minimum-variance control (``horizon`` 1, ``control_horizon`` 1,
+    ``control_weight`` 0, absolute weight), always estimating
+    (``estimation_window`` 0), no reference shaping (``shaping_samples`` 1,
+    ``smoothing`` 1), no change detection, transient mode or direction
+    memory: the law alone on the identified model.
+``fixed LQG (mid)``
+    :class:`scenarios.lqg.FixedLQG` designed for the mid preset (exact model
+    of that preset, tuned by :func:`scenarios.lqg.tune_design` for the best
+    J at mid with a motion delay of at most 100 ms), run in the master.
+``reference shaping only``
+    The controller FMU with the defaults and ``enable_control`` off: the
+    defaults' reference rule (ramp shaping + eq. 15) without feedback, to
+    show what the adaptive feedback adds.
+``defaults``
+    The controller FMU with the project defaults.
+
+Written under ``results/baselines/``: ``baselines.csv`` (one row per
+controller, preset and event with every metric of
+:func:`scenarios.metrics.compare_runs`), ``lqg_tuning.csv`` (the LQG design
+grid), ``baselines.png`` (mean J improvement per controller and preset) and
+``summary.md``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from scenarios import cosim
+from scenarios.closed_loop import repeat_program
+from scenarios.lqg import FixedLQG, tune_design
+from scenarios.metrics import EVENT_NAMES, compare_runs
+from scenarios.motion import MotionProgram
+from scenarios.table2 import metric_rows, write_metric_csv
+
+__all__ = ["CONTROLLERS", "mv_start_values", "run"]
+
+#: Controllers compared, in table order.
+CONTROLLERS: tuple[str, ...] = ("paper", "RLS + minimum variance", "fixed LQG (mid)",
+                                "reference shaping only", "defaults")
+
+
+def mv_start_values() -> dict[str, object]:
+    """Controller FMU parameters of the fixed-order RLS + minimum-variance baseline."""
+    from controller import ControllerParameters
+
+    k = ControllerParameters.preset("default").n_max
+    return cosim.controller_start_values(
+        "default", n_init=k, order_persistence=100000, order_persistence_down=100000,
+        horizon=1, control_horizon=1, control_weight=0.0, relative_weight=False,
+        smoothing=1.0, shaping_samples=1, estimation_window=0, supervise_transient=False,
+        supervise_change=False, direction_memory=False)
+
+
+def _pct(v: float) -> str:
+    if not np.isfinite(v):
+        return "n/a"
+    if v < -9.99:
+        return f"{100 * v:.3g}%"
+    return f"{100 * v:.1f}%"
+
+
+def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short: bool = False,
+        seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
+    """Run the baselines scenario through the FMUs and write its results.
+
+    Parameters
+    ----------
+    dist : Path
+        Folder of the built FMUs.
+    out : Path
+        Output folder.
+    short : bool
+        Short moves and rests (for tests).
+    seed : int
+        Plant noise seed.
+    cycles : int
+        Repetitions of the motion program; the last one is measured.
+    show_progress : bool
+        Progress bars on stderr.
+
+    Returns
+    -------
+    str
+        The Markdown summary.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    one = MotionProgram.standard(short=short)
+    prog, events = repeat_program(one, cycles)
+    h = prog.sample_period
+
+    design, trials = tune_design(one, arm_preset="mid", seed=seed)
+    cosim.write_csv(out / "lqg_tuning.csv", {k: [t[k] for t in trials] for k in trials[0]})
+
+    fmu_values = {"paper": cosim.controller_start_values("paper"),
+                  "RLS + minimum variance": mv_start_values(),
+                  "reference shaping only": cosim.controller_start_values(
+                      "default", enable_control=False),
+                  "defaults": cosim.controller_start_values("default")}
+    metrics: dict[str, dict[str, dict]] = {c: {} for c in CONTROLLERS}
+    j_without: dict[str, dict[str, float]] = {}
+    saturated: dict[str, dict[str, float]] = {c: {} for c in CONTROLLERS}
+    rows = []
+    for preset in cosim.PLANT_FMUS:
+        w = cosim.run_uncontrolled(dist, preset, prog.u_ref, h, seed)
+        for ctrl in CONTROLLERS:
+            spec = FixedLQG(design) if ctrl == "fixed LQG (mid)" else fmu_values[ctrl]
+            r = cosim.run_controlled(dist, preset, prog.u_ref, prog.direction, h, spec,
+                                     seed=seed, record=("u_c",),
+                                     label=(f"baselines {preset:9s} {ctrl[:22]:22s}"
+                                            if show_progress else None))
+            m = compare_runs(w["y"], r["y"], w["velocity"], r["velocity"], events, h)
+            metrics[ctrl][preset] = m
+            saturated[ctrl][preset] = float(np.mean(np.abs(r["u"]) >= 10.0 - 1e-12))
+            rows += metric_rows(ctrl, preset, "warm", events, m)
+        j_without[preset] = {e: metrics["defaults"][preset][e]["J_without"] for e in EVENT_NAMES}
+    write_metric_csv(out / "baselines.csv", rows, first="controller")
+
+    def mean_j(ctrl: str, preset: str) -> float:
+        return float(np.mean([metrics[ctrl][preset][e]["J_improvement"] for e in EVENT_NAMES]))
+
+    # figure: mean J improvement per controller and preset (clipped at -100 %)
+    fig, ax = plt.subplots(figsize=(10, 4))
+    presets = list(cosim.PLANT_FMUS)
+    width = 0.8 / len(CONTROLLERS)
+    for i, ctrl in enumerate(CONTROLLERS):
+        vals = [max(-1.0, mean_j(ctrl, p)) for p in presets]
+        ax.bar(np.arange(len(presets)) + (i - (len(CONTROLLERS) - 1) / 2) * width,
+               [100 * v for v in vals], width, label=ctrl)
+    ax.axhline(80, color="0.5", lw=0.8, ls="--")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xticks(np.arange(len(presets)), presets)
+    ax.set_ylabel("mean J improvement (%), clipped at -100")
+    ax.set_ylim(-105, 100)
+    ax.legend(fontsize=8, ncol=3, loc="lower center")
+    fig.tight_layout()
+    fig.savefig(out / "baselines.png", dpi=100)
+    plt.close(fig)
+
+    elapsed = time.perf_counter() - t_start
+    lines = ["# Baselines: adaptive control against fixed and simpler controllers (FMUs, fmpy)",
+             "", f"Motion program: {one.describe()}; {cycles} cycles, the last one measured; "
+             f"plant seed {seed}. J improvement = 1 - J_with / J_without per event "
+             "(J of eq. 16 over the 256 samples from the event).", "",
+             "## J improvement per event and mean", ""]
+    hdr = ["controller", "preset"] + list(EVENT_NAMES) + ["mean", "max motion delay (ms)",
+                                                         "time saturated"]
+    trows = []
+    for preset in presets:
+        trows.append(["no control", preset] + [f"J = {j_without[preset][e]:.4f}"
+                                               for e in EVENT_NAMES] + ["0%", "0", "0%"])
+    for ctrl in CONTROLLERS:
+        for preset in presets:
+            m = metrics[ctrl][preset]
+            vals = [m[e]["J_improvement"] for e in EVENT_NAMES]
+            delay = float(np.nanmax([m[e]["motion_delay"] for e in EVENT_NAMES]))
+            trows.append([ctrl, preset] + [_pct(v) for v in vals]
+                         + [_pct(float(np.mean(vals))), f"{1e3 * delay:.1f}",
+                            f"{100 * saturated[ctrl][preset]:.1f}%"])
+    lines += cosim.md_table(hdr, trows) + [""]
+    lines += ["## Mean J improvement (controller x preset)", ""]
+    lines += cosim.md_table(["controller"] + presets,
+                            [[c] + [_pct(mean_j(c, p)) for p in presets] for c in CONTROLLERS])
+    lines += ["", "## What the baselines show", ""]
+    other = [p for p in presets if p != design.arm_preset]
+    for p in presets:
+        a, b = mean_j("defaults", p), mean_j("fixed LQG (mid)", p)
+        where = "design preset" if p == design.arm_preset else "not its design preset"
+        lines.append(f"- {'adaptive AHEAD of' if a > b else 'adaptive BEHIND'} the fixed LQG at "
+                     f"{p} ({where}): defaults {_pct(a)} vs LQG {_pct(b)}")
+    ok_lqg = all(mean_j("defaults", p) > mean_j("fixed LQG (mid)", p) for p in other)
+    lines.append(f"- Must show (adaptive ahead of the fixed LQG at the presets it was not "
+                 f"designed for: {', '.join(other)}): {'MET' if ok_lqg else 'NOT MET'}")
+    ok_mv = all(mean_j("defaults", p) > mean_j("RLS + minimum variance", p) for p in presets)
+    lines.append("- Must show (adaptive ahead of RLS + minimum variance at every preset): "
+                 f"{'MET' if ok_mv else 'NOT MET'} ("
+                 + ", ".join(f"{p}: {_pct(mean_j('defaults', p))} vs "
+                             f"{_pct(mean_j('RLS + minimum variance', p))}" for p in presets)
+                 + ")")
+    ok_fb = all(mean_j("defaults", p) > mean_j("reference shaping only", p) for p in presets)
+    lines.append("- Adaptive feedback adds to the reference shaping at every preset: "
+                 f"{'yes' if ok_fb else 'no'} ("
+                 + ", ".join(f"{p}: {_pct(mean_j('defaults', p))} vs "
+                             f"{_pct(mean_j('reference shaping only', p))}" for p in presets)
+                 + ")")
+    lines += ["", "## Fixed LQG design", "",
+              f"Designed for the {design.arm_preset} preset, direction +X model, with the "
+              f"exact delayed ZOH model of plant_models.linear_model; kept: relative LQ weight "
+              f"{design.control_weight:g}, Kalman input-disturbance level "
+              f"{design.input_noise:g} V, bias random walk {design.bias_noise:g} V/sample "
+              "(grid in `lqg_tuning.csv`: best mean J at the design preset with a motion delay "
+              "of at most 100 ms, Python plant model, one cycle).", "",
+              f"Run time: {elapsed:.1f} s."]
+    summary = "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(summary)
+    return summary
