@@ -322,7 +322,14 @@ def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
     return fmu
 
 
-def build_all(out_dir: Path, n_max: int = 8) -> list[Path]:
+def default_capacity() -> int:
+    """The controller FMU's default capacity: the controller's default ``n_max``."""
+    from controller.parameters import SPEC_BY_NAME
+
+    return int(SPEC_BY_NAME["n_max"].default)
+
+
+def build_all(out_dir: Path, n_max: int | None = None) -> list[Path]:
     """Build every FMU of the registry into ``out_dir``.
 
     Runs the builds in a fresh interpreter (the pythonfmu builder imports the
@@ -332,8 +339,9 @@ def build_all(out_dir: Path, n_max: int = 8) -> list[Path]:
     ----------
     out_dir : pathlib.Path
         Output folder (created).
-    n_max : int
-        Capacity (highest model order) of the controller FMU.
+    n_max : int, optional
+        Capacity (highest model order) of the controller FMU; default: the
+        controller's default ``n_max`` (:func:`default_capacity`).
 
     Returns
     -------
@@ -345,6 +353,8 @@ def build_all(out_dir: Path, n_max: int = 8) -> list[Path]:
     RuntimeError
         If a build fails (with the builder's error output).
     """
+    if n_max is None:
+        n_max = default_capacity()
     if int(n_max) < 1:
         raise ValueError(f"n_max must be >= 1, got {n_max}")
     out_dir = Path(out_dir).resolve()

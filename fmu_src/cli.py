@@ -69,8 +69,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_build = sub.add_parser("build", help="build every FMU into dist/")
     p_build.add_argument("--out", default="dist", help="output folder (default: dist)")
     p_build.add_argument(
-        "--n-max", type=int, default=8,
-        help="capacity of the controller FMU: highest model order (default: 8)",
+        "--n-max", type=int, default=None,
+        help="capacity of the controller FMU: highest model order "
+             "(default: the controller's default n_max)",
     )
     p_build.set_defaults(func=_cmd_build)
 
