@@ -13,6 +13,7 @@ SCENARIOS = {
     "open-loop": "scenarios.open_loop",
     "table2": "scenarios.table2",
     "baselines": "scenarios.baselines",
+    "order-tracking": "scenarios.order_tracking",
 }
 
 

@@ -1,0 +1,276 @@
+"""Scenario ``order-tracking``: the on-line order and the two-step prediction (Figs. 5-7).
+
+Two cases, each co-simulated with the controller FMU (defaults and the
+``paper`` preset) over the Table 2 motion program repeated twice:
+
+``extended``
+    The arm fully extended (``CMMPlant_extended.fmu``), as the paper's
+    Figs. 5-7 at position (0, 0, Z_max).
+``z-move``
+    ``CMMPlant.fmu`` with its tunable ``arm_extension`` moved during X
+    travel: ramped 1 -> 0 over each +X move and 0 -> 1 over each -X move
+    (set by the master between communication steps), so the arm modes sweep (in 32 steps per move)
+    while the controller tracks them.
+
+Recorded: ``order`` (accepted order in use), ``order_test`` (order the
+F-tests indicate), ``y_pred2`` (two-step-ahead prediction of y made at
+``t_k``, i.e. of ``y(t_{k+2})``), ``mode``, ``estimating``.  The prediction is
+plotted and scored against the measurement two samples later,
+``e(k) = y(k+2) - y_pred2(k)``, over the samples where the controller is
+estimating; as a reference, the same score of the trivial prediction
+``y(k)`` (``y(k+2) - y(k)``).
+
+Written under ``results/order-tracking/``: ``timeseries_<case>.csv``,
+``fig5_order.png`` (order in use and order_test), ``fig6_prediction.png``
+(y_pred2 against y, time-aligned), ``summary.md``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from scenarios import cosim
+from scenarios.closed_loop import repeat_program
+from scenarios.metrics import EVENT_NAMES, compare_runs
+from scenarios.motion import MotionProgram
+
+__all__ = ["CASES", "arm_profile", "prediction_scores", "run"]
+
+CASES: tuple[str, ...] = ("extended", "z-move")
+PARAMETER_SETS: tuple[str, ...] = ("default", "paper")
+RECORD: tuple[str, ...] = ("order", "order_test", "y_pred2", "mode", "estimating", "u_c")
+
+
+def arm_profile(direction: np.ndarray, levels: int = 32) -> np.ndarray:
+    """Arm extension of the ``z-move`` case at each sample.
+
+    Ramped 1 -> 0 over every +X move and 0 -> 1 over every -X move, held at
+    rest; starts at 1 (fully extended).  The ramp is a staircase of
+    ``levels`` equal steps (the plant rebuilds its discrete model at each
+    new extension: a new value every sample would cost a matrix exponential
+    per sample).
+
+    Parameters
+    ----------
+    direction : ndarray of int, shape (n,)
+        Direction signal of the motion program.
+    levels : int
+        Number of steps of each ramp (>= 1).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        ``arm_extension`` in [0, 1].
+    """
+    if int(levels) < 1:
+        raise ValueError(f"levels must be an integer >= 1, got {levels!r}")
+    d = np.asarray(direction, dtype=int)
+    e = np.empty(len(d))
+    level = 1.0
+    k = 0
+    while k < len(d):
+        j = k
+        while j < len(d) and d[j] == d[k]:
+            j += 1
+        n = j - k
+        if d[k] == 0:
+            e[k:j] = level
+        else:
+            target = 0.0 if d[k] > 0 else 1.0
+            frac = np.ceil(np.arange(1, n + 1) * levels / n) / levels
+            e[k:j] = level + (target - level) * frac
+            level = target
+        k = j
+    return e
+
+
+def prediction_scores(y: np.ndarray, y_pred2: np.ndarray, mask: np.ndarray) -> dict[str, float]:
+    """Scores of the two-step prediction ``y_pred2(k)`` of ``y(k+2)``.
+
+    Parameters
+    ----------
+    y, y_pred2 : ndarray, shape (n,)
+        Measurement and prediction made at each sample (V).
+    mask : ndarray of bool, shape (n,)
+        Samples ``k`` scored (``k + 2 < n`` is enforced).
+
+    Returns
+    -------
+    dict
+        ``rms_error`` (V) of ``y(k+2) - y_pred2(k)``, ``rms_trivial`` (V) of
+        ``y(k+2) - y(k)``, ``rms_signal`` (V) of ``y(k+2)`` minus its mean,
+        ``nrmse`` = rms_error / rms_signal, ``samples``.
+    """
+    y = np.asarray(y, float)
+    p = np.asarray(y_pred2, float)
+    m = np.asarray(mask, bool).copy()
+    m[len(y) - 2:] = False
+    k = np.nonzero(m)[0]
+    if len(k) == 0:
+        return {"rms_error": float("nan"), "rms_trivial": float("nan"),
+                "rms_signal": float("nan"), "nrmse": float("nan"), "samples": 0}
+    target = y[k + 2]
+    err = target - p[k]
+    triv = target - y[k]
+    sig = target - target.mean()
+    rms = lambda v: float(np.sqrt(np.mean(v * v)))  # noqa: E731
+    return {"rms_error": rms(err), "rms_trivial": rms(triv), "rms_signal": rms(sig),
+            "nrmse": rms(err) / rms(sig) if rms(sig) > 0 else float("nan"),
+            "samples": int(len(k))}
+
+
+def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
+        short: bool = False, seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
+    """Run the order-tracking scenario through the FMUs and write its results.
+
+    Parameters
+    ----------
+    dist : Path
+        Folder of the built FMUs.
+    out : Path
+        Output folder.
+    short : bool
+        Short moves and rests (for tests).
+    seed : int
+        Plant noise seed.
+    cycles : int
+        Repetitions of the motion program.
+    show_progress : bool
+        Progress bars on stderr.
+
+    Returns
+    -------
+    str
+        The Markdown summary.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    one = MotionProgram.standard(short=short)
+    prog, events = repeat_program(one, cycles)
+    h = prog.sample_period
+    arm = arm_profile(prog.direction)
+
+    def mover(k: int, plant, *_):
+        # arm_extension is tunable: set between communication steps
+        if k == 0 or arm[k] != arm[k - 1]:
+            plant.set({"arm_extension": float(arm[k])})
+
+    runs: dict[str, dict[str, dict]] = {}
+    for case in CASES:
+        preset = "extended" if case == "extended" else "tunable"
+        extra = {} if case == "extended" else {"arm_extension": float(arm[0])}
+        on_step = None if case == "extended" else mover
+        runs[case] = {"without": cosim.run_uncontrolled(
+            dist, preset, prog.u_ref, h, seed, on_step=on_step, **extra)}
+        for pset in PARAMETER_SETS:
+            runs[case][pset] = cosim.run_controlled(
+                dist, preset, prog.u_ref, prog.direction, h, cosim.controller_start_values(pset),
+                seed=seed, record=RECORD, on_step=on_step, plant_parameters=extra,
+                label=f"order-tracking {case:8s} {pset:7s}" if show_progress else None)
+
+    scores: dict[tuple[str, str], dict[str, float]] = {}
+    jimp: dict[tuple[str, str], dict] = {}
+    for case, r in runs.items():
+        cols = {"t_s": r["without"]["t"], "u_ref_V": prog.u_ref, "direction": prog.direction,
+                "arm_extension": arm if case == "z-move" else np.ones(len(arm)),
+                "y_without_V": r["without"]["y"]}
+        for pset in PARAMETER_SETS:
+            c = r[pset]
+            for name in ("y", "u"):
+                cols[f"{name}_{pset}_V"] = c[name]
+            cols[f"y_pred2_{pset}_V"] = c["y_pred2"]
+            for name in ("order", "order_test", "mode", "estimating"):
+                cols[f"{name}_{pset}"] = c[name].astype(int)
+            scores[(case, pset)] = prediction_scores(c["y"], c["y_pred2"], c["estimating"] > 0.5)
+            jimp[(case, pset)] = compare_runs(r["without"]["y"], c["y"], r["without"]["velocity"],
+                                              c["velocity"], events, h)
+        cosim.write_csv(out / f"timeseries_{case}.csv", cols)
+
+    t = np.arange(len(prog.u_ref)) * h
+    fig, axes = plt.subplots(len(CASES), len(PARAMETER_SETS), figsize=(13, 6), sharex=True,
+                             squeeze=False)
+    for i, case in enumerate(CASES):
+        for j, pset in enumerate(PARAMETER_SETS):
+            ax = axes[i, j]
+            c = runs[case][pset]
+            ax.step(t, c["order_test"], where="post", lw=0.6, color="0.6", label="order_test (F-test)")
+            ax.step(t, c["order"], where="post", lw=1.4, color="C0", label="order in use")
+            for e in EVENT_NAMES:
+                ax.axvline(events[e] * h, color="0.85", lw=0.8, zorder=0)
+            ax.set_title(f"Fig. 5: {case}, {pset}")
+            ax.set_ylabel("order")
+            if case == "z-move":
+                ax2 = ax.twinx()
+                ax2.plot(t, arm, color="C2", lw=0.8)
+                ax2.set_ylabel("arm_extension", color="C2")
+    axes[0, 0].legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(out / "fig5_order.png", dpi=100)
+    plt.close(fig)
+
+    # Figs. 6/7: prediction against measurement after the last start(+X), time-aligned
+    k0 = events["start(+X)"]
+    sl = slice(k0, min(k0 + 240, len(t) - 2))
+    fig, axes = plt.subplots(len(CASES), len(PARAMETER_SETS), figsize=(13, 6), squeeze=False)
+    for i, case in enumerate(CASES):
+        for j, pset in enumerate(PARAMETER_SETS):
+            ax = axes[i, j]
+            c = runs[case][pset]
+            ax.plot(t[sl], c["y"][sl], color="k", lw=0.9, label="y measured")
+            # y_pred2 made at t_k is the prediction of y(t_k + 2h): plot it there
+            ax.plot(t[sl] + 2 * h, c["y_pred2"][sl], color="C3", lw=0.9, ls="--",
+                    label="y_pred2 (plotted at t + 2h)")
+            s = scores[(case, pset)]
+            ax.set_title(f"Fig. 6/7: {case}, {pset}: NRMSE {s['nrmse']:.2f}")
+            ax.set_ylabel("y (V)")
+    axes[0, 0].legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(out / "fig6_prediction.png", dpi=100)
+    plt.close(fig)
+
+    elapsed = time.perf_counter() - t_start
+    lines = ["# Order tracking and two-step prediction (paper Figs. 5-7; FMUs, fmpy)", "",
+             f"Motion program: {one.describe()}; {cycles} cycles; plant seed {seed}. "
+             "Case `extended`: `CMMPlant_extended.fmu`. Case `z-move`: `CMMPlant.fmu` with "
+             "`arm_extension` ramped 1 -> 0 over each +X move and 0 -> 1 over each -X move.", "",
+             "## Model order", ""]
+    orows = []
+    for case in CASES:
+        for pset in PARAMETER_SETS:
+            c = runs[case][pset]
+            o = c["order"].astype(int)
+            ot = c["order_test"].astype(int)
+            vals, counts = np.unique(ot, return_counts=True)
+            orows.append([case, pset, f"{o.min()}-{o.max()}", int(np.count_nonzero(np.diff(o))),
+                          ", ".join(f"{v}: {100 * n / len(ot):.0f}%" for v, n in zip(vals, counts)),
+                          f"{100 * np.mean(c['estimating'] > 0.5):.0f}%"])
+    lines += cosim.md_table(["case", "parameters", "order in use", "order changes",
+                             "order_test (share of samples)", "estimating"], orows)
+    lines += ["", "## Two-step prediction y_pred2(k) of y(k+2), scored while estimating", ""]
+    prow = []
+    for (case, pset), s in scores.items():
+        prow.append([case, pset, s["samples"], f"{s['rms_signal']:.4g}", f"{s['rms_error']:.4g}",
+                     f"{s['nrmse']:.3f}", f"{s['rms_trivial']:.4g}"])
+    lines += cosim.md_table(["case", "parameters", "samples", "rms of y (V)",
+                             "rms error (V)", "NRMSE", "rms error of y(k) as prediction (V)"], prow)
+    lines += ["", "## J improvement per event (last cycle)", ""]
+    jrow = []
+    for (case, pset), m in jimp.items():
+        v = [m[e]["J_improvement"] for e in EVENT_NAMES]
+        jrow.append([case, pset] + [f"{100 * x:.1f}%" for x in v] + [f"{100 * np.mean(v):.1f}%"])
+    lines += cosim.md_table(["case", "parameters"] + list(EVENT_NAMES) + ["mean"], jrow)
+    lines += ["", f"Run time: {elapsed:.1f} s."]
+    summary = "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(summary)
+    return summary
