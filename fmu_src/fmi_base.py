@@ -585,6 +585,10 @@ class ThinSlave(Fmi2Slave):
         self._raw_out: Optional[Mapping] = None  # outputs of the last step, not yet expanded
         self._params_dirty = False
         self._input_names = tuple(v.name for v in spec.variables if v.causality == "input")
+        self._fast_inputs: dict = {}
+        for vr, v in enumerate(spec.variables):
+            if v.causality == "input":
+                self._fast_inputs.setdefault(v.type, {})[vr] = v
         self._status_lib: Any = None
         self._load_status_forwarder()
         for v in spec.variables:
@@ -845,8 +849,15 @@ class ThinSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             self._fail(f"set{typ}", exc)
             return
+        fast = self._fast_inputs.get(typ)
+        values_by_name = self._values
         for vr, value in pairs:
             try:
+                # inputs of the right type, outside terminate: no further checks
+                var = fast.get(vr) if fast is not None and self._phase != "terminated" else None
+                if var is not None:
+                    values_by_name[var.name] = self._check_input(var, value)
+                    continue
                 if not 0 <= vr < len(self._vars_by_vr):
                     raise ValueError(f"no variable with value reference {vr}")
                 var = self._vars_by_vr[vr]

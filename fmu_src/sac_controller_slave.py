@@ -27,6 +27,7 @@ Behaviour at the FMI boundary (documented in ``docs/fmu.md`` and the FMU's
 """
 from __future__ import annotations
 
+import importlib
 from typing import Any, Mapping, Optional
 
 from pythonfmu.enums import Fmi2Status
@@ -191,7 +192,11 @@ class SacControllerSlave(ThinSlave):
     def _ctl(self) -> Any:
         mod = getattr(self, "_sac_module", None)
         if mod is None:
-            mod = self._sac_module = self.bundled("controller").sac
+            pkg = self.bundled("controller")
+            # bundled: every module is imported (fmi_base.import_bundled); the
+            # checkout's package (no resources, tests) imports lazily
+            mod = getattr(pkg, "sac", None) or importlib.import_module("controller.sac")
+            self._sac_module = mod
             n = sum(1 for v in self.SPEC.variables if v.name.startswith("a["))
             self._names = array_names(n)
             self._n_cap = n
@@ -210,6 +215,8 @@ class SacControllerSlave(ThinSlave):
 
     def _check_input(self, var: VarSpec, value: Any) -> Any:
         # bad samples are accepted here and skipped (with a warning) at doStep
+        if type(value) is float and var.type == "Real":
+            return value
         if var.type == "Integer":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise TypeError(f"{var.name} must be an integer, got {value!r}")
