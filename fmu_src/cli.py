@@ -14,6 +14,7 @@ SCENARIOS = {
     "table2": "scenarios.table2",
     "baselines": "scenarios.baselines",
     "order-tracking": "scenarios.order_tracking",
+    "reversal": "scenarios.reversal",
 }
 
 
