@@ -15,6 +15,7 @@ SCENARIOS = {
     "baselines": "scenarios.baselines",
     "order-tracking": "scenarios.order_tracking",
     "reversal": "scenarios.reversal",
+    "forgetting": "scenarios.forgetting",
 }
 
 
