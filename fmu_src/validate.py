@@ -221,7 +221,7 @@ def _worker(path: Path) -> dict:
     seg_b2 = run.run(fmu, n, n)
     same = bool(np.array_equal(_bits(seg_a), _bits(seg_b))
                 and np.array_equal(_bits(seg_a), _bits(seg_b2)))
-    checks.append(dict(name="getFMUstate/setFMUstate twice: continues bit-identically", ok=same,
+    checks.append(dict(name="getFMUstate/setFMUstate: set twice, continues bit-identically", ok=same,
                        detail="" if same else "outputs differ after setFMUstate"))
 
     # 4. serialize / deserialize into a fresh instance
