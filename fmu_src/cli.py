@@ -16,6 +16,7 @@ SCENARIOS = {
     "order-tracking": "scenarios.order_tracking",
     "reversal": "scenarios.reversal",
     "forgetting": "scenarios.forgetting",
+    "faults": "scenarios.faults",
 }
 
 
