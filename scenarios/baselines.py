@@ -86,7 +86,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
     out : Path
         Output folder.
     short : bool
-        Short moves and rests (for tests).
+        Short moves and rests, one cycle and a two-point LQG tuning grid (for tests).
     seed : int
         Plant noise seed.
     cycles : int
@@ -106,11 +106,14 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if short:
+        cycles = 1
     one = MotionProgram.standard(short=short)
     prog, events = repeat_program(one, cycles)
     h = prog.sample_period
 
-    design, trials = tune_design(one, arm_preset="mid", seed=seed)
+    grid = ({"input_noise": (1e-2,), "control_weight": (0.05, 0.5)} if short else {})
+    design, trials = tune_design(one, arm_preset="mid", seed=seed, **grid)
     cosim.write_csv(out / "lqg_tuning.csv", {k: [t[k] for t in trials] for k in trials[0]})
 
     fmu_values = {"paper": cosim.controller_start_values("paper"),

@@ -98,7 +98,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/forgetting"), short
     out : Path
         Output folder.
     short : bool
-        Two factors, one speed, the mid preset, short moves (for tests).
+        Two factors, one speed, the mid preset, short moves, one cycle (for tests).
     seed : int
         Plant noise seed.
     cycles : int
@@ -120,6 +120,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/forgetting"), short
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if short:
+        cycles = 1
     factors = (0.95, 0.998) if short else FORGETTING
     speeds = (1.0,) if short else SPEEDS
     presets = ("mid",) if short else tuple(cosim.PLANT_FMUS)

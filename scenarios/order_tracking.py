@@ -132,7 +132,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
     out : Path
         Output folder.
     short : bool
-        Short moves and rests (for tests).
+        Short moves and rests, one cycle, 8 arm steps per move (for tests).
     seed : int
         Plant noise seed.
     cycles : int
@@ -152,10 +152,13 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if short:
+        cycles = 1
     one = MotionProgram.standard(short=short)
     prog, events = repeat_program(one, cycles)
     h = prog.sample_period
-    arm = arm_profile(prog.direction)
+    # a short run uses fewer arm steps (each new extension costs the plant a model rebuild)
+    arm = arm_profile(prog.direction, levels=8 if short else 32)
 
     def mover(k: int, plant, *_):
         # arm_extension is tunable: set between communication steps

@@ -194,7 +194,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     out : Path
         Output folder.
     short : bool
-        Short moves and rests (0.9 s; for tests).
+        Short moves and rests (0.9 s) and one cycle (for tests).
     seed : int
         Plant noise seed.
     cycles : int
@@ -214,6 +214,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if short:
+        cycles = 1
     one = MotionProgram.standard(short=short)
     prog, events = repeat_program(one, cycles)
     n_cycle = len(one.u_ref)
@@ -232,13 +234,15 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     warm: dict[str, dict[str, dict]] = {p: {} for p in PARAMETER_SETS}
     cold: dict[str, dict[str, dict]] = {p: {} for p in PARAMETER_SETS}
     rows = []
+    # the measured (last) cycle is "warm" when the controller has run a cycle before
+    label = "warm" if cycles > 1 else "cold"
     for preset, r in runs.items():
         w = r["without"]
         for pset in PARAMETER_SETS:
             c = r[pset]
             warm[pset][preset] = compare_runs(w["y"], c["y"], w["velocity"], c["velocity"],
                                               events, h)
-            rows += metric_rows(pset, preset, "warm", events, warm[pset][preset])
+            rows += metric_rows(pset, preset, label, events, warm[pset][preset])
             if cycles > 1:
                 cold[pset][preset] = compare_runs(
                     w["y"][:n_cycle], c["y"][:n_cycle], w["velocity"][:n_cycle],
@@ -315,17 +319,17 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
 
     elapsed = time.perf_counter() - t_start
     lines = ["# Table 2: supervisory adaptive control of the CMM arm vibration (FMUs, fmpy)", "",
-             f"Motion program: {one.describe()}; run {cycles} times in one co-simulation, "
-             f"the last cycle measured (warm); sample period {h * 1e3:g} ms; plant seed {seed}. "
+             f"Motion program: {one.describe()}; run {cycles} time(s) in one co-simulation, "
+             f"the last cycle measured ({label}); sample period {h * 1e3:g} ms; plant seed {seed}. "
              "Plant FMUs `CMMPlant_<preset>.fmu`, controller FMU "
              f"`{cosim.CONTROLLER_FMU}` with the project defaults and with the `paper` preset. "
              "J = sum of y^2 over the 256 samples from each event (eq. 16), in V^2 of this "
              "model's accelerometer signal: the absolute values are not comparable with the "
              "paper's (a different machine and signal scale), the improvements are.", ""]
     for pset in PARAMETER_SETS:
-        lines += [f"## Table 2 replica, `{pset}` parameters (warm cycle)", ""]
+        lines += [f"## Table 2 replica, `{pset}` parameters ({label} cycle)", ""]
         lines += event_table(warm[pset]) + [""]
-    lines += ["## Peak-to-peak, settling time and motion delay (warm cycle)", ""]
+    lines += [f"## Peak-to-peak, settling time and motion delay ({label} cycle)", ""]
     for pset in PARAMETER_SETS:
         lines += [f"### `{pset}` parameters", ""] + _other_table(warm[pset]) + [""]
     if cycles > 1:
@@ -338,7 +342,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
                 v = [m[e]["J_improvement"] for e in EVENT_NAMES]
                 crow.append([pset, preset] + [_pct(x) for x in v] + [_pct(float(np.mean(v)))])
         lines += cosim.md_table(hdr, crow) + [""]
-    lines += ["## Targets of issue 6 (defaults, warm cycle, every preset)", ""]
+    lines += [f"## Targets of issue 6 (defaults, {label} cycle, every preset)", ""]
     for text, ok, figures in check_targets(warm["default"]):
         lines.append(f"- {'MET' if ok else 'NOT MET'}: {text}: {figures}")
     lines += ["", "For comparison, the `paper` preset against the same targets:", ""]
