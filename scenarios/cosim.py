@@ -1,12 +1,15 @@
 """A small fixed-step fmpy master for the scenarios.
 
 It co-simulates the FMUs of ``dist/`` through the FMI 2.0 API (fmpy's
-:class:`fmpy.fmi2.FMU2Slave`), with the exchange order of the contract: at
-each communication point ``t_k`` the master reads the plant's ``y(t_k)``,
-sets the controller's inputs ``y``, ``u_ref``, ``direction``, calls
-``doStep(t_k, h)`` on the controller, reads its ``u`` and applies it to the
-plant over ``[t_k, t_k + h]`` (one sample of computation delay, as
-libcosim's fixed-step algorithm does).
+:class:`fmpy.fmi2.FMU2Slave`): at each communication point ``t_k`` the master
+reads the plant's ``y(t_k)``, sets the controller's inputs ``y``, ``u_ref``,
+``direction``, calls ``doStep(t_k, h)`` on the controller and reads its
+``u``.  With the default exchange (``"gauss-seidel"``, the order of the Python
+harness :mod:`scenarios.closed_loop`) that ``u`` is applied to the plant over
+``[t_k, t_k + h]``; with ``"jacobi"`` (libcosim's fixed-step algorithm: every
+FMU steps with the outputs of the previous step) the plant applies it over
+the following interval, one sample later.  :func:`libcosim_closed_loop` runs
+an SSP archive of the same closed loop under libcosim.
 
 Besides FMUs, :func:`closed_loop` accepts a Python controller object with
 ``step(y, u_ref, direction) -> mapping`` (the fixed LQG baseline of
@@ -36,7 +39,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueRe
 
 __all__ = ["FmuInstance", "CosimError", "progress", "closed_loop", "open_loop",
            "PLANT_FMUS", "CONTROLLER_FMU", "controller_start_values", "open_plant",
-           "open_controller", "controller_capacity", "run_uncontrolled", "run_controlled", "write_csv", "md_table"]
+           "open_controller", "controller_capacity", "run_uncontrolled", "run_controlled", "write_csv",
+           "md_table", "libcosim_closed_loop"]
 
 
 class CosimError(RuntimeError):
@@ -215,7 +219,8 @@ def open_loop(plant: FmuInstance, u: np.ndarray, h: float,
 def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
                 direction: np.ndarray, h: float, record: Sequence[str] = ("u_s", "u_c"),
                 label: str | None = None,
-                on_step: Callable[[int, FmuInstance, object], None] | None = None) -> dict:
+                on_step: Callable[[int, FmuInstance, object], None] | None = None,
+                exchange: str = "gauss-seidel") -> dict:
     """Co-simulate a controller and a plant FMU over a motion program.
 
     Parameters
@@ -239,13 +244,27 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
     on_step : callable, optional
         ``on_step(k, plant, controller)`` before step ``k`` (e.g. to change
         the plant's ``arm_extension``).
+    exchange : {"gauss-seidel", "jacobi"}
+        ``"gauss-seidel"``: the ``u`` computed by the controller's step ``k``
+        from ``y(t_k)`` is applied by the plant over ``[t_k, t_{k+1}]`` (the
+        order of the Python harness :mod:`scenarios.closed_loop`).
+        ``"jacobi"``: libcosim's fixed-step algorithm, both FMUs step with the
+        outputs of the previous step: the plant applies over
+        ``[t_k, t_{k+1}]`` the ``u`` of the controller's step ``k - 1`` (the
+        controller's initial ``u`` at ``k = 0``), one more sample of delay.
 
     Returns
     -------
     dict
         ``t``, ``u_ref``, ``direction``, ``y``, ``velocity``, ``position``,
-        ``u`` and each recorded name: arrays of shape (n,).
+        ``u`` and each recorded name: arrays of shape (n,).  ``y``,
+        ``velocity``, ``position`` are sampled at ``t_k`` (before step
+        ``k``), ``u[k]`` is the command the plant applies over step ``k``,
+        recorded controller outputs are those of the controller's step ``k``.
     """
+    if exchange not in ("gauss-seidel", "jacobi"):
+        raise ValueError(f"exchange must be 'gauss-seidel' or 'jacobi', got {exchange!r}")
+    jacobi = exchange == "jacobi"
     n = len(u_ref)
     u_ref = np.asarray(u_ref, dtype=float)
     direction = np.asarray(direction, dtype=int)
@@ -263,6 +282,7 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
         for name in record:
             groups.setdefault(controller._kind(name), []).append(name)
         ports = [(names, controller.port(names)) for names in groups.values()]
+        u_prev = c_u.get()[0]
         for k in steps:
             if on_step is not None:
                 on_step(k, plant, controller)
@@ -272,14 +292,17 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
             c_int_in.set((int(direction[k]),))
             controller.do_step(h)
             u = c_u.get()[0]
-            rec_u[k] = u
             for names, port in ports:
                 for name, value in zip(names, port.get()):
                     rec_c[name][k] = value
+            if jacobi:
+                u, u_prev = u_prev, u
+            rec_u[k] = u
             p_in.set((u,))
             plant.do_step(h)
     else:
         step = controller.step
+        u_prev = 0.0
         for k in steps:
             if on_step is not None:
                 on_step(k, plant, controller)
@@ -287,9 +310,11 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
             rec_p[k] = yp
             o = step(yp[0], float(u_ref[k]), int(direction[k]))
             u = float(o["u"])
-            rec_u[k] = u
             for name in record:
                 rec_c[name][k] = o[name]
+            if jacobi:
+                u, u_prev = u_prev, u
+            rec_u[k] = u
             p_in.set((u,))
             plant.do_step(h)
     result = {"t": np.arange(n) * h, "u_ref": u_ref, "direction": direction, "y": rec_p[:, 0],
@@ -404,7 +429,8 @@ def run_controlled(dist: Path, preset: str, u_ref: np.ndarray, direction: np.nda
                    controller: Mapping[str, object] | object, seed: int = 0,
                    record: Sequence[str] = ("u_s", "u_c", "mode"), label: str | None = None,
                    on_step: Callable[[int, FmuInstance, object], None] | None = None,
-                   plant_parameters: Mapping[str, object] | None = None) -> dict:
+                   plant_parameters: Mapping[str, object] | None = None,
+                   exchange: str = "gauss-seidel") -> dict:
     """Plant FMU of ``preset`` in closed loop.
 
     Parameters
@@ -413,6 +439,8 @@ def run_controlled(dist: Path, preset: str, u_ref: np.ndarray, direction: np.nda
         A mapping: parameter values of the controller FMU of ``dist``
         (e.g. :func:`controller_start_values`); otherwise a Python controller
         object (see :func:`closed_loop`).
+    exchange : str
+        Exchange order (see :func:`closed_loop`).
 
     Returns
     -------
@@ -423,9 +451,9 @@ def run_controlled(dist: Path, preset: str, u_ref: np.ndarray, direction: np.nda
         if isinstance(controller, Mapping):
             with open_controller(dist, controller) as ctrl:
                 return closed_loop(plant, ctrl, u_ref, direction, h, record=record, label=label,
-                                   on_step=on_step)
+                                   on_step=on_step, exchange=exchange)
         return closed_loop(plant, controller, u_ref, direction, h, record=record, label=label,
-                           on_step=on_step)
+                           on_step=on_step, exchange=exchange)
 
 
 def write_csv(path: Path, columns: Mapping[str, Sequence]) -> None:
@@ -461,3 +489,84 @@ def md_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> list[st
              "|" + " --- |" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return lines
+
+
+def libcosim_closed_loop(ssp: Path, controller_fmu: Path, plant_fmu: Path, u_ref: np.ndarray,
+                         direction: np.ndarray, h: float, record: Sequence[str] = ("u_c",),
+                         controller_name: str = "controller", plant_name: str = "plant") -> dict:
+    """Run a closed-loop SSP archive (controller + plant) under libcosim.
+
+    libcosim's fixed-step algorithm steps both FMUs with the outputs of the
+    previous step (the ``"jacobi"`` exchange of :func:`closed_loop`); the
+    motion program is fed to the controller's ``u_ref`` and ``direction`` by
+    an override manipulator before each step.
+
+    Parameters
+    ----------
+    ssp : Path
+        SSP archive (e.g. from :func:`fmu_src.ssp.write_closed_loop_ssp`).
+    controller_fmu, plant_fmu : Path
+        The FMUs in the archive (read for their value references only).
+    u_ref, direction : ndarray, shape (n,)
+        Motion program.
+    h : float
+        Step size (s).
+    record : sequence of str
+        Controller outputs to record after each step.
+    controller_name, plant_name : str
+        Component names in the SSD.
+
+    Returns
+    -------
+    dict
+        As :func:`closed_loop` with ``exchange="jacobi"``: ``y``,
+        ``velocity``, ``position`` at ``t_k`` (``nan`` at ``k = 0``: libcosim
+        is observed after each step), ``u`` applied over step ``k``
+        (``nan`` at ``k = 0``), and the recorded controller outputs of step
+        ``k``.
+    """
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.WARNING)
+    cv = {v.name: v for v in read_model_description(str(controller_fmu)).modelVariables}
+    pv = {v.name: v for v in read_model_description(str(plant_fmu)).modelVariables}
+    ex = CosimExecution.from_ssp_file(ssp_path=str(ssp), step_size=int(round(h * 1e9)))
+    idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+    cs, ps = idx[controller_name], idx[plant_name]
+    manip = CosimManipulator.create_override()
+    ex.add_manipulator(manipulator=manip)
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(observer=obs)
+    n = len(u_ref)
+    p_vrs = [pv[name].valueReference for name in ("y", "velocity", "position")]
+    rec_p = np.full((n, 3), np.nan)
+    u_out = np.empty(n)
+    getters = {"Real": obs.last_real_values, "Integer": obs.last_integer_values,
+               "Boolean": obs.last_boolean_values}
+    groups: dict[str, list[str]] = {}
+    for name in record:
+        groups.setdefault(cv[name].type, []).append(name)
+    rec_c = {name: np.empty(n) for name in record}
+    vr_uref, vr_dir, vr_u = (cv[x].valueReference for x in ("u_ref", "direction", "u"))
+    for k in range(n):
+        manip.slave_real_values(cs, [vr_uref], [float(u_ref[k])])
+        manip.slave_integer_values(cs, [vr_dir], [int(direction[k])])
+        if not ex.step():
+            raise CosimError(f"libcosim step {k} failed")
+        if k + 1 < n:
+            rec_p[k + 1] = obs.last_real_values(ps, p_vrs)
+        u_out[k] = obs.last_real_values(cs, [vr_u])[0]
+        for kind, names in groups.items():
+            vals = getters[kind](cs, [cv[x].valueReference for x in names])
+            for name, v in zip(names, vals):
+                rec_c[name][k] = v
+    ex.stop()
+    u = np.concatenate([[np.nan], u_out[:-1]])
+    result = {"t": np.arange(n) * h, "u_ref": np.asarray(u_ref, float),
+              "direction": np.asarray(direction, int), "y": rec_p[:, 0],
+              "velocity": rec_p[:, 1], "position": rec_p[:, 2], "u": u}
+    result.update(rec_c)
+    return result

@@ -30,11 +30,18 @@ Written under ``results/table2/``:
   measured cycle, per preset (paper Fig. 8);
 - ``fig9.png`` and ``spectra.csv``: Welch spectra of y over the measured
   cycle, without and with control (paper Fig. 9);
+- ``ssp/table2_<preset>_default.ssp``: SSP archives of the set-up
+  (controller FMU with the defaults + plant FMU), and
+  ``table2_libcosim.csv``: the same experiment run from SSP archives under
+  libcosim (``CosimExecution.from_ssp_file``) beside the fmpy master with
+  libcosim's exchange order (both FMUs step with the outputs of the
+  previous step), with a bit-for-bit comparison;
 - ``summary.md``: the Table 2 replica beside the paper's numbers, the
-  other metrics, and which targets of issue 6 are met.
+  other metrics, which targets of issue 6 are met, and the libcosim check.
 """
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -183,8 +190,72 @@ def write_metric_csv(path: Path, rows: Sequence[Sequence], first: str = "paramet
     cosim.write_csv(path, cols)
 
 
+def _ssp_section(dist: Path, out: Path, runs: dict, prog: MotionProgram, events: dict,
+                 seed: int, short: bool, show_progress: bool) -> list[str]:
+    """Run the set-up from SSP archives under libcosim; Markdown lines of the comparison."""
+    import tempfile
+
+    try:
+        from fmu_src.ssp import write_closed_loop_ssp
+        import libcosimpy  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - both are project dependencies
+        return ["## The same set-up from the SSP archive under libcosim", "",
+                f"Not run: {exc}."]
+    h = prog.sample_period
+    combos = ([("mid", "default")] if short else
+              [(p, s) for p in cosim.PLANT_FMUS for s in PARAMETER_SETS])
+    (out / "ssp").mkdir(exist_ok=True)
+    rows, trows = [], []
+    all_equal = True
+    with tempfile.TemporaryDirectory(prefix="sacfmu_ssp_") as tmp:
+        for preset, pset in combos:
+            values = cosim.controller_start_values(pset)
+            folder = out / "ssp" if pset == "default" else Path(tmp)
+            path = write_closed_loop_ssp(
+                folder / f"table2_{preset}_{pset}.ssp", Path(dist) / cosim.CONTROLLER_FMU,
+                Path(dist) / cosim.PLANT_FMUS[preset], stop_time=len(prog.u_ref) * h,
+                controller_parameters=values, plant_parameters={"seed": int(seed)})
+            if show_progress:
+                sys.stderr.write(f"table2 libcosim {preset} {pset} ...\n")
+            lc = cosim.libcosim_closed_loop(path, Path(dist) / cosim.CONTROLLER_FMU,
+                                            Path(dist) / cosim.PLANT_FMUS[preset], prog.u_ref,
+                                            prog.direction, h, record=RECORD)
+            fj = cosim.run_controlled(dist, preset, prog.u_ref, prog.direction, h, values,
+                                      seed=seed, record=RECORD, exchange="jacobi")
+            equal = (np.array_equal(lc["y"][1:], fj["y"][1:])
+                     and np.array_equal(lc["u"][1:], fj["u"][1:])
+                     and np.array_equal(lc["u_c"], fj["u_c"]))
+            all_equal &= equal
+            w = runs[preset]["without"]
+            m_lc = compare_runs(w["y"], lc["y"], w["velocity"], lc["velocity"], events, h)
+            m_fj = compare_runs(w["y"], fj["y"], w["velocity"], fj["velocity"], events, h)
+            m_gs = compare_runs(w["y"], runs[preset][pset]["y"], w["velocity"],
+                                runs[preset][pset]["velocity"], events, h)
+            rows += metric_rows(f"{pset} libcosim-ssp", preset, "last", events, m_lc)
+            rows += metric_rows(f"{pset} fmpy-jacobi", preset, "last", events, m_fj)
+            mean = lambda m: float(np.mean([m[e]["J_improvement"] for e in EVENT_NAMES]))  # noqa: E731
+            trows.append([preset, pset] + [_pct(m_lc[e]["J_improvement"]) for e in EVENT_NAMES]
+                         + [_pct(mean(m_lc)), _pct(mean(m_fj)), "yes" if equal else "NO",
+                            _pct(mean(m_gs))])
+    write_metric_csv(out / "table2_libcosim.csv", rows)
+    lines = ["## The same set-up from the SSP archive under libcosim", "",
+             "SSP archives of controller FMU + plant FMU (`fmu_src/ssp.py`; the defaults' "
+             "archives are kept in `ssp/`), run with libcosimpy `CosimExecution.from_ssp_file`, "
+             "the motion program fed by an override manipulator.  libcosim's fixed-step "
+             "algorithm steps both FMUs with the outputs of the previous step, so the command "
+             "reaches the plant one sample later than in the fmpy master above (the order of "
+             "the Python harness); the fmpy master run with the same (Jacobi) order is the "
+             "reference of the comparison.", ""]
+    lines += cosim.md_table(["preset", "parameters"] + [f"libcosim {e}" for e in EVENT_NAMES]
+                            + ["libcosim mean", "fmpy (same order) mean",
+                               "bit-identical to fmpy", "fmpy (table above) mean"], trows)
+    lines += ["", f"libcosim from the SSP equals fmpy with the same exchange order: "
+              f"{'YES, bit for bit (y, u, u_c at every sample)' if all_equal else 'NO'}."]
+    return lines
+
+
 def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bool = False,
-        seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
+        seed: int = 0, cycles: int = 2, show_progress: bool = True, ssp: bool = True) -> str:
     """Run the Table 2 scenario through the FMUs and write its results.
 
     Parameters
@@ -201,6 +272,9 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
         Repetitions of the motion program; the last one is measured.
     show_progress : bool
         Progress bars on stderr.
+    ssp : bool
+        Also run the SSP archives of the set-up under libcosim (see the
+        module docstring; the short variant runs only mid with the defaults).
 
     Returns
     -------
@@ -317,6 +391,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     fig.savefig(out / "fig9.png", dpi=100)
     plt.close(fig)
 
+    ssp_lines = _ssp_section(dist, out, runs, prog, events, seed, short, show_progress) if ssp else []
+
     elapsed = time.perf_counter() - t_start
     lines = ["# Table 2: supervisory adaptive control of the CMM arm vibration (FMUs, fmpy)", "",
              f"Motion program: {one.describe()}; run {cycles} time(s) in one co-simulation, "
@@ -348,9 +424,9 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     lines += ["", "For comparison, the `paper` preset against the same targets:", ""]
     for text, ok, figures in check_targets(warm["paper"]):
         lines.append(f"- {'met' if ok else 'not met'}: {text}: {figures}")
-    lines += ["", f"Run time: {elapsed:.1f} s "
-              f"({len(runs) * (1 + len(PARAMETER_SETS))} co-simulations of {len(prog.u_ref)} "
-              "samples)."]
+    lines += [""] + ssp_lines
+    lines += ["", f"Run time: {elapsed:.1f} s ({len(runs) * (1 + len(PARAMETER_SETS))} "
+              f"co-simulations of {len(prog.u_ref)} samples, and the libcosim check)."]
     summary = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(summary)
     return summary

@@ -112,6 +112,21 @@ def test_table2_files_and_recomputed_metrics(table2_out):
     assert "paper Table 2" in summary and "81.0%" in summary and "Targets of issue 6" in summary
 
 
+def test_table2_ssp_under_libcosim_equals_fmpy(table2_out):
+    """The SSP archive run by libcosim against the fmpy master with libcosim's exchange order."""
+    assert (table2_out / "ssp" / "table2_mid_default.ssp").stat().st_size > 0
+    lc = _read_csv(table2_out / "table2_libcosim.csv")
+    a = lc["parameter_set"] == "default libcosim-ssp"
+    b = lc["parameter_set"] == "default fmpy-jacobi"
+    assert a.sum() == 4 and b.sum() == 4
+    assert np.array_equal(lc["J_with"][a], lc["J_with"][b])
+    assert "YES, bit for bit" in (table2_out / "summary.md").read_text()
+    # one more sample of delay than the Gauss-Seidel master: a different closed loop
+    tab = _read_csv(table2_out / "table2.csv")
+    gs = (tab["preset"] == "mid") & (tab["parameter_set"] == "default")
+    assert not np.array_equal(tab["J_with"][gs], lc["J_with"][a])
+
+
 def test_table2_uncontrolled_fmu_equals_python_plant(table2_out):
     """The master's open loop (FMU) against the Python plant model, same seed."""
     import dataclasses
