@@ -46,6 +46,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ssp(args: argparse.Namespace) -> int:
+    from fmu_src.ssp import write_closed_loop_ssp
+
+    dist = Path(args.dist)
+    out = write_closed_loop_ssp(Path(args.out), dist / "SupervisoryAdaptiveController.fmu",
+                                dist / f"{args.plant}.fmu", stop_time=args.stop_time)
+    print(f"wrote {out}")
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from fmu_src.validate import validate_fmu_file
 
@@ -85,6 +95,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_run.add_argument("--results", default="results", help="results folder")
     p_run.add_argument("--short", action="store_true", help="a short variant (for tests)")
     p_run.set_defaults(func=_cmd_run)
+
+    p_ssp = sub.add_parser("ssp", help="write the closed loop (controller + plant FMU) as an "
+                                       "SSP archive")
+    p_ssp.add_argument("--dist", default="dist", help="folder of the built FMUs")
+    p_ssp.add_argument("--plant", default="CMMPlant_mid", help="plant FMU (file stem)")
+    p_ssp.add_argument("--out", default="dist/table2.ssp", help="SSP file to write")
+    p_ssp.add_argument("--stop-time", type=float, default=2.0, help="default stop time (s)")
+    p_ssp.set_defaults(func=_cmd_ssp)
 
     p_val = sub.add_parser("validate", help="check an FMU (fmpy validation, state, libcosim)")
     p_val.add_argument("fmu", help="path to the .fmu file")

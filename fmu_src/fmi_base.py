@@ -617,7 +617,7 @@ class ThinSlave(Fmi2Slave):
                 inner = binaries / f"lib{mi}_pythonfmu.so"
                 target = inner if inner.is_file() else binaries / f"{mi}.so"
                 status = lib.sacfmu_register_exit_hook(str(target).encode())
-                if status == 1:
+                if status == 1:  # non-Python host (in a Python host: 2)
                     atexit.register(pin_extension_modules)
                 elif status < 0:
                     self._log("could not register the interpreter exit hook",
@@ -832,12 +832,21 @@ class ThinSlave(Fmi2Slave):
 
     def _get_many(self, vrs: Sequence[int], typ: str, conv: Any) -> list:
         out = []
+        by_vr = self._vars_by_vr
+        raw = self._raw_out
         for vr in vrs:
             try:
-                var = self._vars_by_vr[vr]
+                var = by_vr[vr]
                 if var.type != typ:
                     raise TypeError(f"value reference {vr} ({var.name}) is a {var.type}, not a {typ}")
-                out.append(conv(self._value(var.name)))
+                name = var.name
+                if raw is not None:
+                    if name in raw:  # a scalar output of the last step, not yet expanded
+                        out.append(conv(raw[name]))
+                        continue
+                    self._materialize()
+                    raw = None
+                out.append(conv(self._values[name]))
             except Exception as exc:  # noqa: BLE001
                 self._fail(f"get{typ}(vr={vr!r})", exc)
                 out.append(_BAD_VALUE[typ])

@@ -57,11 +57,18 @@ static void sacfmu_exit_hook(void)
  * calls this function) resets the pointer before both, which are then no-ops.
  * The extra dlopen reference keeps the FMU binary loaded until exit, so an
  * fmi2FreeInstance + dlclose by the host does not run the faulty pair either.
- * Returns 1 if registered, 0 if not needed (Python host, or done), < 0 on error.
+ * Python hosts have the same double destruction at exit (there the holder
+ * owns no interpreter: finalizePythonInterpreter() then only joins its idle
+ * thread, which is safe after the host's Py_Finalize), seen as an
+ * intermittent "corrupted double-linked list" abort at the exit of a process
+ * that loaded the FMU through fmpy and libcosim: the hook is registered there
+ * too.
+ * Returns 1 if registered in a non-Python host, 2 if registered in a Python
+ * host, 0 if already registered, < 0 on error.
  */
 int sacfmu_register_exit_hook(const char *fmu_binary)
 {
-    if (!sacfmu_loaded_python || sacfmu_finalize != NULL) {
+    if (sacfmu_finalize != NULL) {
         return 0;
     }
     void *h = dlopen(fmu_binary, RTLD_NOW | RTLD_NOLOAD);
@@ -77,7 +84,7 @@ int sacfmu_register_exit_hook(const char *fmu_binary)
         sacfmu_finalize = NULL;
         return -3;
     }
-    return 1;
+    return sacfmu_loaded_python ? 1 : 2;
 }
 
 __attribute__((constructor)) static void sacfmu_make_libpython_global(void)

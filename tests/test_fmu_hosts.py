@@ -107,11 +107,12 @@ def test_ecos_cli_runs_the_closed_loop_ssp_without_preload(fmu_dir, tmp_path, ec
     from controller import SupervisoryAdaptiveController
     from plant_models import PRESETS, CMMPlant, PlantParameters
 
-    from fmu_src.ssp import write_closed_loop_ssp
     from test_fmu_controller import start_parameters
 
-    ssp = write_closed_loop_ssp(tmp_path / "table2.ssp", fmu_dir / f"{MI}.fmu",
-                                fmu_dir / f"{PLANT}.fmu")
+    ssp = tmp_path / "table2.ssp"  # written by the command line
+    r = subprocess.run([sys.executable, "-m", "fmu_src.cli", "ssp", "--dist", str(fmu_dir),
+                        "--plant", PLANT, "--out", str(ssp)], capture_output=True, text=True)
+    assert r.returncode == 0 and ssp.is_file(), r.stderr
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
     r = subprocess.run([str(ecos_cli), "simulate", "--path", str(ssp), "--stepSize", repr(H),
                         "--stopTime", "0.25", "--noParallel"], capture_output=True, text=True,
@@ -140,3 +141,36 @@ def test_ecos_cli_runs_the_closed_loop_ssp_without_preload(fmu_dir, tmp_path, ec
     assert np.max(np.abs(data[:, col["controller::u"]] - ref[:, 0])) <= 5.1e-7
     assert np.max(np.abs(data[:, col["plant::y"]] - ref[:, 1])) <= 5.1e-7
     assert np.max(np.abs(ref[:, 1])) > 1e-3  # a non-trivial signal (bias + noise)
+
+
+_EXIT_HOOK = r'''
+import ctypes, sys, zipfile
+from pathlib import Path
+d = Path({tmp!r})
+with zipfile.ZipFile({fmu!r}) as z:
+    z.extractall(d)
+b = d / "binaries" / "linux64"
+inner = ctypes.CDLL(str(b / "lib{mi}_pythonfmu.so"))
+shim = ctypes.CDLL(str(b / "lib{mi}_pyload.so"))
+shim.sacfmu_register_exit_hook.argtypes = [ctypes.c_char_p]
+first = shim.sacfmu_register_exit_hook(str(b / "lib{mi}_pythonfmu.so").encode())
+again = shim.sacfmu_register_exit_hook(str(b / "lib{mi}_pythonfmu.so").encode())
+print("HOOK", first, again)
+'''
+
+
+def test_exit_hook_is_registered_in_python_hosts_too(fmu_dir, tmp_path):
+    """pythonfmu destroys its interpreter holder twice at exit, in Python hosts too.
+
+    valgrind showed an invalid read in ``finalizePythonInterpreter`` at the
+    exit of a plain fmpy run (freed in the static destructors), and a process
+    using fmpy and libcosim aborted with "corrupted double-linked list" about
+    once in 12 runs; with the loader's exit hook registered in Python hosts
+    as well, valgrind is clean and 24 runs exited cleanly. Here: the loader
+    registers the hook in a Python process (2), once (then 0), and the
+    process exits with status 0.
+    """
+    code = _EXIT_HOOK.format(tmp=str(tmp_path), fmu=str(fmu_dir / f"{MI}.fmu"), mi=MI)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "HOOK 2 0" in r.stdout, r.stdout
