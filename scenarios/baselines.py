@@ -21,6 +21,12 @@ for each controller:
     :class:`scenarios.lqg.FixedLQG` designed for the mid preset (exact model
     of that preset, tuned by :func:`scenarios.lqg.tune_design` for the best
     J at mid with a motion delay of at most 100 ms), run in the master.
+``fixed LQG (mid, slow observer)``
+    The same LQ weight with the smallest Kalman input-disturbance level of
+    the grid (a slower observer that trusts the design model more): a few
+    tenths of a percent worse at mid, but the more robust of the two to a
+    changed arm; both are shown, since the mid preset alone cannot choose
+    between them.
 ``reference shaping only``
     The controller FMU with the defaults and ``enable_control`` off: the
     defaults' reference rule (ramp shaping + eq. 15) without feedback, to
@@ -43,7 +49,9 @@ import numpy as np
 
 from scenarios import cosim
 from scenarios.closed_loop import repeat_program
-from scenarios.lqg import FixedLQG, tune_design
+import dataclasses
+
+from scenarios.lqg import TUNE_INPUT_NOISE, FixedLQG, tune_design
 from scenarios.metrics import EVENT_NAMES, compare_runs
 from scenarios.motion import MotionProgram
 from scenarios.table2 import metric_rows, write_metric_csv
@@ -52,7 +60,10 @@ __all__ = ["CONTROLLERS", "mv_start_values", "run"]
 
 #: Controllers compared, in table order.
 CONTROLLERS: tuple[str, ...] = ("paper", "RLS + minimum variance", "fixed LQG (mid)",
-                                "reference shaping only", "defaults")
+                                "fixed LQG (mid, slow observer)", "reference shaping only",
+                                "defaults")
+#: The fixed LQG rows.
+LQG_ROWS: tuple[str, ...] = ("fixed LQG (mid)", "fixed LQG (mid, slow observer)")
 
 
 def mv_start_values() -> dict[str, object]:
@@ -114,6 +125,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
 
     grid = ({"input_noise": (1e-2,), "control_weight": (0.05, 0.5)} if short else {})
     design, trials = tune_design(one, arm_preset="mid", seed=seed, **grid)
+    slow = dataclasses.replace(design, input_noise=min(TUNE_INPUT_NOISE))
+    lqg = {"fixed LQG (mid)": design, "fixed LQG (mid, slow observer)": slow}
     cosim.write_csv(out / "lqg_tuning.csv", {k: [t[k] for t in trials] for k in trials[0]})
 
     fmu_values = {"paper": cosim.controller_start_values("paper"),
@@ -128,7 +141,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
     for preset in cosim.PLANT_FMUS:
         w = cosim.run_uncontrolled(dist, preset, prog.u_ref, h, seed)
         for ctrl in CONTROLLERS:
-            spec = FixedLQG(design) if ctrl == "fixed LQG (mid)" else fmu_values[ctrl]
+            spec = FixedLQG(lqg[ctrl]) if ctrl in lqg else fmu_values[ctrl]
             r = cosim.run_controlled(dist, preset, prog.u_ref, prog.direction, h, spec,
                                      seed=seed, record=("u_c",),
                                      label=(f"baselines {preset:9s} {ctrl[:22]:22s}"
@@ -187,14 +200,16 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
                             [[c] + [_pct(mean_j(c, p)) for p in presets] for c in CONTROLLERS])
     lines += ["", "## What the baselines show", ""]
     other = [p for p in presets if p != design.arm_preset]
-    for p in presets:
-        a, b = mean_j("defaults", p), mean_j("fixed LQG (mid)", p)
-        where = "design preset" if p == design.arm_preset else "not its design preset"
-        lines.append(f"- {'adaptive AHEAD of' if a > b else 'adaptive BEHIND'} the fixed LQG at "
-                     f"{p} ({where}): defaults {_pct(a)} vs LQG {_pct(b)}")
-    ok_lqg = all(mean_j("defaults", p) > mean_j("fixed LQG (mid)", p) for p in other)
+    for row in LQG_ROWS:
+        for p in presets:
+            a, b = mean_j("defaults", p), mean_j(row, p)
+            where = "design preset" if p == design.arm_preset else "not its design preset"
+            lines.append(f"- {'adaptive AHEAD of' if a > b else 'adaptive BEHIND'} {row} at "
+                         f"{p} ({where}): defaults {_pct(a)} vs LQG {_pct(b)}")
+    ok_lqg = all(mean_j("defaults", p) > mean_j(row, p) for p in other for row in LQG_ROWS)
     lines.append(f"- Must show (adaptive ahead of the fixed LQG at the presets it was not "
-                 f"designed for: {', '.join(other)}): {'MET' if ok_lqg else 'NOT MET'}")
+                 f"designed for: {', '.join(other)}; both LQG designs): "
+                 f"{'MET' if ok_lqg else 'NOT MET'}")
     ok_mv = all(mean_j("defaults", p) > mean_j("RLS + minimum variance", p) for p in presets)
     lines.append("- Must show (adaptive ahead of RLS + minimum variance at every preset): "
                  f"{'MET' if ok_mv else 'NOT MET'} ("
@@ -211,7 +226,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
               f"Designed for the {design.arm_preset} preset, direction +X model, with the "
               f"exact delayed ZOH model of plant_models.linear_model; kept: relative LQ weight "
               f"{design.control_weight:g}, Kalman input-disturbance level "
-              f"{design.input_noise:g} V, bias random walk {design.bias_noise:g} V/sample "
+              f"{design.input_noise:g} V (slow observer: {slow.input_noise:g} V), bias random "
+              f"walk {design.bias_noise:g} V/sample "
               "(grid in `lqg_tuning.csv`: best mean J at the design preset with a motion delay "
               "of at most 100 ms, Python plant model, one cycle).", "",
               f"Run time: {elapsed:.1f} s."]

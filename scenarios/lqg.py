@@ -269,14 +269,18 @@ def tune_design(program, arm_preset: str = "mid", seed: int = 0,
                 max_motion_delay: float = 0.100,
                 input_noise: tuple[float, ...] = TUNE_INPUT_NOISE,
                 control_weight: tuple[float, ...] = TUNE_CONTROL_WEIGHT,
-                plant: PlantParameters | None = None) -> tuple[LQGDesign, list[dict]]:
+                plant: PlantParameters | None = None,
+                tie_tolerance: float = 0.002) -> tuple[LQGDesign, list[dict]]:
     """The best fixed LQG for one arm preset, as its designer would tune it.
 
     Every ``(input_noise, control_weight)`` of the grid is run in closed loop
     with the Python plant model of ``arm_preset`` (the designer's exact model
-    of that preset) over ``program``; the design kept is the one with the
-    largest mean J improvement over the events whose largest motion delay is
-    at most ``max_motion_delay`` and whose command never saturates.
+    of that preset) over ``program``; among the designs whose largest motion
+    delay is at most ``max_motion_delay`` and whose command never saturates,
+    the one with the largest mean J improvement over the events is kept; at
+    equal performance (within ``tie_tolerance``) the more conservative one
+    (smallest Kalman input-disturbance level, i.e. slowest observer, then
+    largest weight), since on the design preset J does not tell them apart.
 
     Parameters
     ----------
@@ -292,6 +296,8 @@ def tune_design(program, arm_preset: str = "mid", seed: int = 0,
         The grid.
     plant : PlantParameters, optional
         Plant parameters (``arm_extension`` replaced by the preset's).
+    tie_tolerance : float
+        Mean J improvements closer than this to the best count as equal.
 
     Returns
     -------
@@ -314,7 +320,7 @@ def tune_design(program, arm_preset: str = "mid", seed: int = 0,
     h = program.sample_period
     without = run_open_loop(pp, program)
     trials = []
-    best = None
+    ok: list[tuple[float, LQGDesign]] = []
     for q in input_noise:
         for w in control_weight:
             design = LQGDesign(arm_preset=arm_preset, control_weight=w, input_noise=q,
@@ -328,10 +334,14 @@ def tune_design(program, arm_preset: str = "mid", seed: int = 0,
             sat = bool(np.any((with_["u"] <= design.u_min) | (with_["u"] >= design.u_max)))
             trials.append({"input_noise": q, "control_weight": w, "J_improvement_mean": jm,
                            "motion_delay_max": dm, "saturated": sat})
-            if np.isfinite(jm) and dm <= max_motion_delay and not sat and (
-                    best is None or jm > best[0]):
-                best = (jm, design)
-    if best is None:
+            if np.isfinite(jm) and dm <= max_motion_delay and not sat:
+                ok.append((jm, design))
+    if not ok:
         raise RuntimeError(f"no LQG design of the grid meets motion delay <= "
                            f"{max_motion_delay} s without saturation at {arm_preset}")
-    return best[1], trials
+    # at equal performance (within tie_tolerance) the more conservative design:
+    # the smallest input-disturbance level (slowest observer), then the largest weight
+    top = max(jm for jm, _ in ok)
+    near = [d for jm, d in ok if jm >= top - tie_tolerance]
+    best = min(near, key=lambda d: (d.input_noise, -d.control_weight))
+    return best, trials
