@@ -26,6 +26,7 @@ per call, which would dominate a 2.5 ms-sample closed loop.
 """
 from __future__ import annotations
 
+import csv
 import shutil
 import sys
 import tempfile
@@ -460,17 +461,18 @@ def write_csv(path: Path, columns: Mapping[str, Sequence]) -> None:
     """Write equal-length columns as a CSV file with a header row.
 
     Numbers are written with ``repr`` precision (``%.17g``), so values read
-    back are the values computed.
+    back are the values computed; text with commas is quoted (``csv``).
     """
     names = list(columns)
     data = [np.asarray(columns[c]) for c in names]
     n = {len(d) for d in data}
     if len(n) != 1:
         raise ValueError(f"columns of {path} have different lengths {sorted(n)}")
-    with open(path, "w") as f:
-        f.write(",".join(names) + "\n")
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(names)
         for row in zip(*data):
-            f.write(",".join(_cell(v) for v in row) + "\n")
+            w.writerow([_cell(v) for v in row])
 
 
 def _cell(v) -> str:
