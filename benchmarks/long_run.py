@@ -37,6 +37,14 @@ Usage::
 
     python benchmarks/long_run.py [--minutes 60] [--seed 0] [--arm 1.0]
                                   [--check-every 100] [--out results/long_run.md]
+    python benchmarks/long_run.py --fmu dist --minutes 10 [--out results/long_run_fmu.md]
+
+``--fmu DIST`` runs the same program with the FMUs of ``DIST``
+(``CMMPlant.fmu`` and ``SupervisoryAdaptiveController.fmu``, fmpy master of
+:mod:`scenarios.cosim`); the identifier is then checked once per simulated
+minute from the serialized FMU state (decoded with
+:mod:`fmu_src.state_codec`): its information matrix ``S`` and, as above,
+finiteness, J per minute and memory.
 
 Run time: about 25 s per simulated 10 min on this machine (the plant and
 the controller are cheap while estimation is frozen); with ``--tracemalloc``
@@ -238,6 +246,90 @@ def long_run(minutes: int = 60, seed: int = 0, arm_extension: float = 1.0,
             "program": prog.text}
 
 
+def _fmu_ident(raw: bytes) -> dict[str, Any]:
+    """The identifier state inside a serialized controller FMU state."""
+    import struct
+
+    from fmu_src.state_codec import MAGIC, decode_state
+
+    pos = len(MAGIC) + 2
+    fields = []
+    for _ in range(2):
+        (n,) = struct.unpack_from(">H", raw, pos)
+        fields.append(raw[pos + 2:pos + 2 + n].decode())
+        pos += 2 + n
+    return decode_state(raw, fields[0], fields[1])["model"]["ident"]
+
+
+def long_run_fmu(dist: Path, minutes: int = 10, seed: int = 0, arm_extension: float = 1.0,
+                 progress: bool = True) -> dict[str, Any]:
+    """The long run through the FMUs (see the module docstring); same keys as :func:`long_run`."""
+    from scenarios import cosim
+
+    params = ControllerParameters()
+    h = params.sample_period
+    prog = program_minute(h)
+    n_min = len(prog.u_ref)
+    J = np.zeros(minutes)
+    J0 = np.zeros(minutes)
+    ref = CMMPlant(PlantParameters(arm_extension=arm_extension, seed=seed))  # u = u_ref
+    out0 = ref.outputs()
+    rss = np.zeros(minutes)
+    blocks = np.zeros(minutes, dtype=int)
+    gc_objects = np.zeros(minutes, dtype=int)
+    state_bytes = np.zeros(minutes, dtype=int)
+    sizes = np.zeros(minutes, dtype=int)
+    nonfinite = chol_fail = pd_fail = checks = 0
+    min_eig = math.inf
+    u_lo, u_hi = math.inf, -math.inf
+    s0 = 1.0 / params.info_init
+    t_start = time.perf_counter()
+    with cosim.open_plant(dist, "tunable", seed, arm_extension=arm_extension) as plant, \
+            cosim.open_controller(dist, cosim.controller_start_values("default")) as ctl:
+        for m in range(minutes):
+            r = cosim.closed_loop(plant, ctl, prog.u_ref, prog.direction, h,
+                                  record=("u_c", "y_pred2", "residual"))
+            J[m] = float(np.dot(r["y"], r["y"]))
+            for v in prog.u_ref:
+                J0[m] += out0.y * out0.y
+                out0 = ref.step(float(v), h)
+            for key in ("u", "u_c", "y_pred2", "residual", "y"):
+                nonfinite += int(np.count_nonzero(~np.isfinite(r[key])))
+            u_lo, u_hi = min(u_lo, float(r["u"].min())), max(u_hi, float(r["u"].max()))
+            st = ctl.fmu.getFMUstate()
+            raw = bytes(ctl.fmu.serializeFMUstate(st))
+            ctl.fmu.freeFMUstate(st)
+            ident = _fmu_ident(raw)
+            S = np.tril(np.asarray(ident["S"]))
+            S = S + np.tril(S, -1).T
+            checks += 1
+            pd_fail += not bool(ident["positive_definite"])
+            try:
+                np.linalg.cholesky(S)
+            except np.linalg.LinAlgError:
+                chol_fail += 1
+            min_eig = min(min_eig, float(np.linalg.eigvalsh(S)[0]) / s0)
+            nonfinite += int(np.count_nonzero(~np.isfinite(S)))
+            state_bytes[m] = len(raw)
+            sizes[m] = state_size(ident)
+            gc.collect()
+            blocks[m] = sys.getallocatedblocks()
+            gc_objects[m] = len(gc.get_objects())
+            rss[m] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+            if progress:
+                print(f"minute {m + 1:3d}: J {J[m]:.6g} V^2, blocks {blocks[m]}, maxrss "
+                      f"{rss[m] / 1024:.1f} MiB, state {len(raw)} B, "
+                      f"{time.perf_counter() - t_start:.0f} s", flush=True)
+    return {"J": J, "J_uncontrolled": J0, "heap_bytes": np.zeros(minutes),
+            "maxrss_kib": rss, "state_bytes": state_bytes, "state_size": sizes,
+            "blocks": blocks, "gc_objects": gc_objects, "nonfinite": nonfinite,
+            "pd_failures": pd_fail, "chol_failures": chol_fail, "min_eig_ratio": min_eig,
+            "min_pivot_ratio": math.nan, "checks": checks, "u_min": u_lo, "u_max": u_hi,
+            "seconds": time.perf_counter() - t_start, "samples": minutes * n_min,
+            "minutes": minutes, "seed": seed, "arm_extension": arm_extension, "params": params,
+            "trace_memory": False, "program": prog.text, "fmu": str(dist)}
+
+
 def verdicts(r: dict[str, Any], j_tol: float = 0.10, heap_tol_bytes: float = 256e3,
              block_tol: int = 1000) -> dict[str, tuple[bool, str]]:
     """Pass/fail of each criterion with the figure behind it.
@@ -252,11 +344,14 @@ def verdicts(r: dict[str, Any], j_tol: float = 0.10, heap_tol_bytes: float = 256
     out: dict[str, tuple[bool, str]] = {}
     out["finite"] = (r["nonfinite"] == 0, f"{r['nonfinite']} non-finite samples/checks")
     pd_ok = r["pd_failures"] == 0 and r["chol_failures"] == 0 and r["min_eig_ratio"] >= 1 - 1e-9
+    where = (f"{r['checks']} per-minute checks of the serialized FMU state"
+             if r.get("fmu") else f"{r['samples']} samples")
     out["positive definite"] = (pd_ok, (
-        f"positive_definite False on {r['pd_failures']} of {r['samples']} samples; "
+        f"positive_definite False on {r['pd_failures']} of {where}; "
         f"cholesky(S) failed {r['chol_failures']} of {r['checks']} checks; "
-        f"min eig(S) = {r['min_eig_ratio']:.6g} / info_init, "
-        f"min pivot = {r['min_pivot_ratio']:.6g} / info_init"))
+        f"min eig(S) = {r['min_eig_ratio']:.6g} / info_init"
+        + ("" if math.isnan(r["min_pivot_ratio"])
+           else f", min pivot = {r['min_pivot_ratio']:.6g} / info_init")))
     if r["minutes"] >= 2:
         i0 = 1
         heap_growth = r["heap_bytes"][-1] - r["heap_bytes"][i0]
@@ -303,15 +398,18 @@ def write_report(r: dict[str, Any], path: Path) -> str:
     """Write the Markdown report; returns its text."""
     v = verdicts(r)
     J, J0 = r["J"], r["J_uncontrolled"]
+    fmu = r.get("fmu")
     lines = [
-        "# Long run: controller + plant, Python, closed loop",
+        "# Long run: controller + plant, " + (f"FMUs of {fmu} (fmpy)" if fmu else "Python")
+        + ", closed loop",
         "",
         f"- {r['minutes']} simulated minutes at 400 Hz = {r['samples']} samples, "
         f"wall time {r['seconds']:.1f} s ({1e6 * r['seconds'] / r['samples']:.1f} us per sample "
         "for controller + plant + reference plant + checks"
         + (", tracemalloc on" if r["trace_memory"] else "") + ")",
         f"- generated by `python benchmarks/long_run.py --minutes {r['minutes']}"
-        + (" --tracemalloc" if r["trace_memory"] else "") + "`",
+        + (" --tracemalloc" if r["trace_memory"] else "")
+        + (f" --fmu {fmu} --out {path}" if fmu else "") + "`",
         f"- revision: {_revision()}",
         f"- motion each minute: {r['program']}",
         f"- plant: CMMPlant, arm_extension {r['arm_extension']}, seed {r['seed']}; "
@@ -347,10 +445,18 @@ def main() -> None:
     ap.add_argument("--arm", type=float, default=1.0, help="plant arm_extension")
     ap.add_argument("--check-every", type=int, default=100)
     ap.add_argument("--tracemalloc", action="store_true", help="also trace the heap (slow)")
-    ap.add_argument("--out", default="results/long_run.md")
+    ap.add_argument("--fmu", default=None, metavar="DIST",
+                    help="run the FMUs of DIST instead of the Python classes")
+    ap.add_argument("--out", default=None,
+                    help="report (default results/long_run.md, with --fmu results/long_run_fmu.md)")
     args = ap.parse_args()
-    r = long_run(args.minutes, args.seed, args.arm, args.check_every,
-                 trace_memory=args.tracemalloc)
+    if args.fmu:
+        r = long_run_fmu(Path(args.fmu), args.minutes, args.seed, args.arm)
+    else:
+        r = long_run(args.minutes, args.seed, args.arm, args.check_every,
+                     trace_memory=args.tracemalloc)
+    if args.out is None:
+        args.out = "results/long_run_fmu.md" if args.fmu else "results/long_run.md"
     print(write_report(r, Path(args.out)))
 
 

@@ -41,10 +41,12 @@ Criteria (issue 8): ``u`` stays finite and within ``[u_min, u_max]``
 throughout, and J returns to within 20% of the fault-free run within 2 s of
 the fault ending.  The fault *ends* when the stuck sensor or the saturation
 is released; for the two persistent faults (bias step, arm switch) at the
-step itself.  *Recovery time* = the time from the fault's end to the first
-event window starting at or after it from which on **every** later event's J
-is within 20% of the reference; the criterion holds when it is at most 2 s
-(and at least two events follow the 2 s mark).
+step itself.  The criterion holds when the J of **every** event window
+starting 2 s or more after the fault's end is within 20% of the reference
+(at least two such windows).  Also reported: the *recovery time*, from the
+fault's end to the first event window starting at or after it from which on
+every later event's J is within 20% (it can exceed 2 s while the criterion
+holds when the last window before the 2 s mark is out of the band).
 
 Written under ``results/faults/``: ``timeseries.csv`` (t, u_ref, direction
 and, per run, plant y, the y fed to the controller, the controller's u, the
@@ -290,6 +292,11 @@ def recovery(j_fault: dict[str, float], j_ref: dict[str, float], events: dict[st
             "ratios": ratios}
 
 
+def _recovered(rec: dict[str, Any], tolerance: float = TOLERANCE) -> bool:
+    """Issue 8's criterion: every event window from the fault's end + 2 s on is in the band."""
+    return rec["n_after_deadline"] >= 2 and rec["worst_after"] <= tolerance
+
+
 def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bool = False,
         seed: int = 0, cycles: int | None = None, show_progress: bool = True) -> str:
     """Run the four faults and their references through the FMUs; write the results.
@@ -354,7 +361,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
                          label(f"bias step {v:g} V"))
         rec = recovery(event_j(r["y"], prog.events), j_refs[1.0], prog.events,
                        bias.samples(h)[1], h)
-        ok = rec["recovery_time"] <= RECOVERY_TIME and rec["n_after_deadline"] >= 2
+        ok = _recovered(rec)
         sweep.append([f"{v:g}", "never" if math.isinf(rec["recovery_time"])
                       else f"{rec['recovery_time']:.2f}", f"{100 * rec['worst_after']:.1f}%",
                       f"{rec['worst_during']:.2f}", "PASS" if ok else "**FAIL**"])
@@ -370,9 +377,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         uc = r["u_controller"]
         finite = bool(np.isfinite(uc).all() and np.isfinite(r["u_c"]).all())
         within = bool(finite and uc.min() >= u_min and uc.max() <= u_max
-                      and np.abs(r["u_c"]).max() <= c_limit)
-        passed = (within and rec["recovery_time"] <= RECOVERY_TIME
-                  and rec["n_after_deadline"] >= 2)
+                      and np.abs(r["u_c"]).max() <= c_limit * (1 + 1e-9))
+        passed = within and _recovered(rec)
         results[f.name] = {"fault": f, "recovery": rec, "u_within": within, "passed": passed,
                            "u_range": (float(np.nanmin(uc)), float(np.nanmax(uc))),
                            "u_c_max": float(np.nanmax(np.abs(r["u_c"])))}
@@ -419,10 +425,10 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         r = runs[f.name]
         ref = refs[f.value if f.kind == "arm" else 1.0]
         ax = axes[2 * i]
-        ax.plot(t, ref["y"], color="0.6", lw=0.6, label="fault-free reference")
-        ax.plot(t, r["y"], color="C3", lw=0.6, label="plant y with the fault")
         if f.kind in ("stuck", "bias"):
-            ax.plot(t, r["y_fed"], color="C0", lw=0.5, ls="--", label="y fed to the controller")
+            ax.plot(t, r["y_fed"], color="C0", lw=0.5, label="y fed to the controller")
+        ax.plot(t, r["y"], color="C3", lw=0.6, label="plant y with the fault")
+        ax.plot(t, ref["y"], color="k", lw=0.4, label="fault-free reference")
         ax.axvspan(f.start, max(f.end, f.start + 2 * h), color="C1", alpha=0.25, label="fault")
         ax.axvline(f.end + RECOVERY_TIME, color="k", lw=0.6, ls=":", label="fault end + 2 s")
         ax.set_ylabel(f"{f.name}\ny (V)")
@@ -450,8 +456,9 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         f"J = sum y^2 of the plant's output over the 256 samples after each event; the "
         f"reference is the fault-free run (for the arm switch: the plant at the new preset "
         f"from the start). Recovery time = from the fault's end to the first event window "
-        f"from which on every J is within {100 * TOLERANCE:.0f}% of the reference; the "
-        f"criterion is recovery within {RECOVERY_TIME:g} s and u within its limits "
+        f"from which on every J is within {100 * TOLERANCE:.0f}% of the reference. The "
+        f"criterion: every event window starting {RECOVERY_TIME:g} s or more after the "
+        f"fault's end has J within {100 * TOLERANCE:.0f}% of the reference, and u within its limits "
         f"(u in [u_min, u_max] and abs(u_c) <= correction_limit = {c_limit:g} V).", "",
     ]
     lines += cosim.md_table(
