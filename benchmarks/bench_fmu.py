@@ -6,7 +6,8 @@ Python alone: ``SupervisoryAdaptiveController.step`` on the same inputs (the
 wrapper + adapter overhead is the difference). libcosim: one
 ``execution.step()`` of the controller alone with ``y``, ``u_ref`` and
 ``direction`` set by an override manipulator and ``u`` read from a
-last-value observer (timed per step).
+last-value observer (which reads every variable of the FMU after each step),
+or from a time-series observer of ``u`` alone (timed per step).
 
 Usage::
 
@@ -80,7 +81,7 @@ def bench_fmpy(path: Path, n: int) -> tuple:
     return dt * 1e6, params
 
 
-def bench_libcosim(path: Path, n: int) -> np.ndarray:
+def bench_libcosim(path: Path, n: int, observe_all: bool = True) -> np.ndarray:
     from fmpy import read_model_description
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -95,8 +96,16 @@ def bench_libcosim(path: Path, n: int) -> np.ndarray:
     s = ex.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="ctl"))
     manip = CosimManipulator.create_override()
     ex.add_manipulator(manipulator=manip)
-    obs = CosimObserver.create_last_value()
+    if observe_all:
+        # the last-value observer reads every variable of the FMU after each step
+        obs = CosimObserver.create_last_value()
+    else:
+        from libcosimpy.CosimEnums import CosimVariableType
+
+        obs = CosimObserver.create_time_series()
     ex.add_observer(observer=obs)
+    if not observe_all:
+        obs.start_time_series(s, vr["u"], CosimVariableType.REAL)
     y, u_ref, d = _inputs(n)
     dt = np.empty(n)
     for k in range(n):
@@ -105,7 +114,10 @@ def bench_libcosim(path: Path, n: int) -> np.ndarray:
         manip.slave_integer_values(s, [vr["direction"]], [int(d[k])])
         if not ex.step():
             raise RuntimeError(f"libcosim step {k} failed")
-        obs.last_real_values(s, [vr["u"]])
+        if observe_all:
+            obs.last_real_values(s, [vr["u"]])
+        else:
+            obs.time_series_real_samples(s, vr["u"], k + 1, 1)
         dt[k] = time.perf_counter() - t0
     ex.stop()
     return dt * 1e6
@@ -127,11 +139,12 @@ def main() -> None:
         fm, params = bench_fmpy(path, args.steps)
         py = bench_python(args.steps, params)
         lc = bench_libcosim(path, args.steps)
+        lcu = bench_libcosim(path, args.steps, observe_all=False)
     print(f"controller FMU, n_max = {params['n_max']}, {args.steps} samples, "
           f"load average {os.getloadavg()[0]:.2f}")
     print(f"{'':28s} {'median':>8s} {'p10':>8s} {'p90':>8s}  (µs per sample)")
     for name, dt in (("Python controller.step", py), ("fmpy set+doStep+get u", fm),
-                     ("libcosim step (override)", lc)):
+                     ("libcosim, all observed", lc), ("libcosim, only u observed", lcu)):
         print(f"{name:28s} {np.median(dt):8.1f} {np.percentile(dt, 10):8.1f} "
               f"{np.percentile(dt, 90):8.1f}")
     print(f"fmpy overhead over Python (median difference): {np.median(fm) - np.median(py):.1f} µs")

@@ -162,7 +162,57 @@ static fmi2Status fix(fmi2Component c, fmi2Status s)
     return s;
 }
 
-#define BEGIN() (tls_level = 0, tls_msg[0] = '\0')
+/* ------------------------------------------------------------ thread states */
+/*
+ * The wrapper brackets every call with PyGILState_Ensure/Release. From a host
+ * thread without a Python thread state (libcosim's worker threads) that
+ * creates and destroys one per call (about 9 us). The first call from such a
+ * thread creates one here and keeps it (GIL released), so that the wrapper's
+ * Ensure/Release only take and give back the GIL. The Python C API is looked
+ * up in the global scope (the host's, or libpython loaded globally by the
+ * loader library); if it is not there, nothing is done.
+ */
+typedef int (*py_int_fn)(void);
+typedef void *(*py_ptr_fn)(void);
+typedef int (*py_ensure_fn)(void);
+static __thread int tls_thread_state = 0;
+static py_int_fn p_Py_IsInitialized = NULL;
+static py_ptr_fn p_PyGILState_GetThisThreadState = NULL;
+static py_ensure_fn p_PyGILState_Ensure = NULL;
+static py_ptr_fn p_PyEval_SaveThread = NULL;
+static pthread_once_t py_once = PTHREAD_ONCE_INIT;
+
+static void resolve_python(void)
+{
+    *(void **)(&p_Py_IsInitialized) = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    *(void **)(&p_PyGILState_GetThisThreadState) = dlsym(RTLD_DEFAULT,
+                                                         "PyGILState_GetThisThreadState");
+    *(void **)(&p_PyGILState_Ensure) = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+    *(void **)(&p_PyEval_SaveThread) = dlsym(RTLD_DEFAULT, "PyEval_SaveThread");
+}
+
+static void keep_thread_state(void)
+{
+    if (tls_thread_state) {
+        return;
+    }
+    pthread_once(&py_once, resolve_python);
+    if (p_Py_IsInitialized == NULL || p_PyGILState_GetThisThreadState == NULL
+        || p_PyGILState_Ensure == NULL || p_PyEval_SaveThread == NULL) {
+        tls_thread_state = 1; /* no Python C API in the global scope */
+        return;
+    }
+    if (!p_Py_IsInitialized()) {
+        return; /* before the first fmi2Instantiate: try again later */
+    }
+    if (p_PyGILState_GetThisThreadState() == NULL) {
+        p_PyGILState_Ensure();  /* new thread state, GIL taken */
+        p_PyEval_SaveThread();  /* GIL released, thread state kept */
+    }
+    tls_thread_state = 1;
+}
+
+#define BEGIN() (keep_thread_state(), tls_level = 0, tls_msg[0] = '\0')
 
 /* Forward a function returning fmi2Status, with the status fix. */
 #define FWD(name, params, args)                                   \
