@@ -19,18 +19,31 @@ It also works around the faults of pythonfmu 0.7.0's C++ wrapper (see
   ``setFMUstate`` (bytes that are not a state of this FMU) or in the
   initialization is latched and the next ``doStep`` is refused (``False`` ->
   ``fmi2Discard``, with a log line naming the error); the variable, parameter
-  or state is left unchanged.
+  or state is left unchanged. With ``FmuSpec.error_status`` (the controller)
+  the FMU's binary is a C forwarder (``status_forwarder.c``) in front of the
+  pythonfmu binary: every warning or error logged during a call is reported
+  to it (``sacfmu_report``, per thread) and that call itself returns
+  ``fmi2Warning`` / ``fmi2Error``; nothing is latched then.
+  ``_fmu_state_from_bytes`` (a class method: the wrapper calls it on the
+  class) already validates the bytes, so ``deSerializeFMUstate`` rejects them.
 - Each ``fmi2Instantiate`` does one ``Py_DECREF`` of the slave module's
   globals dict, which it only borrowed: :func:`keep_module_globals` adds
   exactly one matching owner-less reference per instantiation.
 - The state passed to the wrapper is immutable ``bytes`` produced by
   :mod:`fmu_src.state_codec` (no aliasing; deterministic; validated on reading).
-- In non-Python hosts the process could crash at exit (pythonfmu destroys its
-  interpreter holder twice; scipy's ``_uarray`` frees a type still in use
-  during finalization): :meth:`ThinSlave._register_exit_hook` asks the loader
-  shim (``pyload_shim.c``) to finalize the interpreter early from an
-  ``atexit`` handler, and :func:`pin_extension_modules` keeps extension
-  modules alive through that finalization.
+- The process could crash at exit (pythonfmu destroys its interpreter holder
+  twice, in every host; in non-Python hosts scipy's ``_uarray`` also frees a
+  type still in use during finalization): :meth:`ThinSlave._register_exit_hook`
+  asks the loader shim (``pyload_shim.c``) to reset the holder early from an
+  ``atexit`` handler (in Python hosts too), and, in non-Python hosts,
+  :func:`pin_extension_modules` keeps extension modules alive through the
+  interpreter's finalization.
+- Outputs are kept as the mapping returned by ``_model_step`` and expanded to
+  FMI names only when an output that is not a key of it is read or the state
+  is taken (a host reading only ``u`` pays nothing for ``a``, ``b``, ``loss``).
+- ``DEFER_PARAMETER_VALIDATION`` (the controller): parameters set before
+  ``exitInitializationMode`` are checked one by one and the model is built,
+  and the parameter set validated as a whole, at ``exitInitializationMode``.
 - Step sizes within a few ulps of the sample period (libcosim computes
   ``h = t(k+1) - t(k)`` from its integer-ns clock) are taken as exactly one
   sample period.
