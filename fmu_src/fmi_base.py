@@ -439,11 +439,20 @@ def documentation_html(spec: FmuSpec) -> str:
                   else "any positive step size")
                + "; getting, setting and serializing the FMU state are supported (the state "
                  "includes the parameters and the FMU time).</p>")
-    notes = ("<p>Errors (a value out of range, a fixed parameter set after initialization, "
-             "bytes that are not a state of this FMU) are logged with status fmi2Error, the "
-             "value or state is left unchanged, and the next doStep is refused with "
-             "fmi2Discard (the pythonfmu 0.7.0 wrapper cannot return fmi2Error from other "
-             "calls without releasing the instance).</p>")
+    if spec.error_status:
+        notes = ("<p>Errors (a value out of range, a fixed parameter set after initialization, "
+                 "an invalid parameter set at exitInitializationMode, bytes that are not a "
+                 "state of this FMU, a step size other than the sample period) are logged and "
+                 "the failing call returns fmi2Error; the value or state is left unchanged. "
+                 "Warnings (e.g. a bad input sample, skipped) return fmi2Warning. If the FMU "
+                 "was built without a C compiler, errors are instead logged and the next "
+                 "doStep is refused with fmi2Discard.</p>")
+    else:
+        notes = ("<p>Errors (a value out of range, a fixed parameter set after initialization, "
+                 "bytes that are not a state of this FMU) are logged with status fmi2Error, the "
+                 "value or state is left unchanged, and the next doStep is refused with "
+                 "fmi2Discard (the pythonfmu 0.7.0 wrapper cannot return fmi2Error from other "
+                 "calls without releasing the instance).</p>")
     return ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>"
             f"{escape(spec.model_identifier)}</title></head><body>\n"
             f"<h1>{escape(spec.model_identifier)}</h1>\n<p>{escape(spec.description)}</p>\n"
