@@ -132,14 +132,17 @@ def controller_variables(n_max: int = 8) -> tuple:
         raise ValueError(f"n_max must be an integer in [1, {N_MAX_LIMIT}], got {n_max}")
     rows = [
         VarSpec("y", "Real", "input", "discrete",
-                "Measured vibration (accelerometer) at the communication point", start=0.0,
+                "Measured vibration (accelerometer) at the communication point (NaN, infinite "
+                "or beyond the range: the sample is skipped with a warning)", start=0.0,
                 unit="V", min=-INPUT_LIMIT, max=INPUT_LIMIT),
         VarSpec("u_ref", "Real", "input", "discrete",
-                "Reference command from the motion program", start=0.0, unit="V",
+                "Reference command from the motion program (NaN, infinite or beyond the "
+                "range: the sample is skipped with a warning)", start=0.0, unit="V",
                 min=-INPUT_LIMIT, max=INPUT_LIMIT),
         VarSpec("direction", "Integer", "input", "discrete",
                 "Direction of X travel: +1, -1, 0 = at rest (a reversal is a known abrupt "
-                "change)", start=0, min=-1, max=1),
+                "change; another value: the sample is skipped with a warning)", start=0,
+                min=-1, max=1),
     ]
     for name, (typ, unit, text) in _SCALAR_OUTPUTS.items():
         rows.append(VarSpec(name, typ, "output", "discrete", text, unit=unit))
