@@ -339,26 +339,31 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     # Fig. 8: time plots of the measured cycle
     k_meas = (cycles - 1) * n_cycle
     sl = slice(k_meas, k_meas + n_cycle)
-    fig, axes = plt.subplots(len(runs), 2, figsize=(14, 3.0 * len(runs)), sharex=True)
+    ncol = len(PARAMETER_SETS) + 1
+    fig, axes = plt.subplots(len(runs), ncol, figsize=(6 * ncol, 3.0 * len(runs)), sharex=True,
+                             squeeze=False)
+    colours = dict(zip(PARAMETER_SETS, ("C0", "C3")))
     for i, (preset, r) in enumerate(runs.items()):
         t = r["without"]["t"][sl]
-        ax = axes[i, 0]
-        ax.plot(t, r["without"]["y"][sl], lw=0.7, color="0.55", label="without control")
-        for pset, col in zip(PARAMETER_SETS, ("C0", "C3")):
-            ax.plot(t, r[pset]["y"][sl], lw=0.7, color=col, label=f"with control ({pset})")
-        ax.set_ylabel(f"{preset}\ny (V)")
-        ax = axes[i, 1]
-        ax.plot(t, prog.u_ref[sl], lw=0.9, color="0.55", label="u_ref (without control)")
-        for pset, col in zip(PARAMETER_SETS, ("C0", "C3")):
-            ax.plot(t, r[pset]["u"][sl], lw=0.7, color=col, label=f"u ({pset})")
+        for j, pset in enumerate(PARAMETER_SETS):
+            ax = axes[i, j]
+            ax.plot(t, r["without"]["y"][sl], lw=0.7, color="0.6", label="without control")
+            ax.plot(t, r[pset]["y"][sl], lw=0.7, color=colours[pset],
+                    label=f"with control ({pset})")
+            ax.set_ylabel(f"{preset}\ny (V)" if j == 0 else "y (V)")
+            if i == 0:
+                ax.set_title(f"Fig. 8: vibration y, {pset} parameters")
+        ax = axes[i, -1]
+        ax.plot(t, prog.u_ref[sl], lw=0.9, color="0.6", label="u_ref (= u without control)")
+        for pset in PARAMETER_SETS:
+            ax.plot(t, r[pset]["u"][sl], lw=0.7, color=colours[pset], label=f"u ({pset})")
         ax.set_ylabel("u (V)")
         for a in axes[i]:
             for e in EVENT_NAMES:
                 a.axvline(events[e] * h, color="0.85", lw=0.8, zorder=0)
-    axes[0, 0].set_title("Fig. 8: vibration y")
-    axes[0, 1].set_title("command u")
-    axes[0, 0].legend(fontsize=7, loc="upper right")
-    axes[0, 1].legend(fontsize=7, loc="upper right")
+    axes[0, -1].set_title("command u")
+    for a in axes[0]:
+        a.legend(fontsize=7, loc="upper right")
     for a in axes[-1]:
         a.set_xlabel("time (s)")
     fig.tight_layout()
