@@ -495,7 +495,8 @@ def md_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> list[st
 
 def libcosim_closed_loop(ssp: Path, controller_fmu: Path, plant_fmu: Path, u_ref: np.ndarray,
                          direction: np.ndarray, h: float, record: Sequence[str] = ("u_c",),
-                         controller_name: str = "controller", plant_name: str = "plant") -> dict:
+                         controller_name: str = "controller", plant_name: str = "plant",
+                         label: str | None = None) -> dict:
     """Run a closed-loop SSP archive (controller + plant) under libcosim.
 
     libcosim's fixed-step algorithm steps both FMUs with the outputs of the
@@ -517,6 +518,8 @@ def libcosim_closed_loop(ssp: Path, controller_fmu: Path, plant_fmu: Path, u_ref
         Controller outputs to record after each step.
     controller_name, plant_name : str
         Component names in the SSD.
+    label : str, optional
+        Show a progress bar with this label.
 
     Returns
     -------
@@ -553,7 +556,7 @@ def libcosim_closed_loop(ssp: Path, controller_fmu: Path, plant_fmu: Path, u_ref
         groups.setdefault(cv[name].type, []).append(name)
     rec_c = {name: np.empty(n) for name in record}
     vr_uref, vr_dir, vr_u = (cv[x].valueReference for x in ("u_ref", "direction", "u"))
-    for k in range(n):
+    for k in progress(range(n), n, label or "", enabled=label is not None):
         manip.slave_real_values(cs, [vr_uref], [float(u_ref[k])])
         manip.slave_integer_values(cs, [vr_dir], [int(direction[k])])
         if not ex.step():

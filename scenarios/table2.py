@@ -41,7 +41,6 @@ Written under ``results/table2/``:
 """
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -215,13 +214,14 @@ def _ssp_section(dist: Path, out: Path, runs: dict, prog: MotionProgram, events:
                 folder / f"table2_{preset}_{pset}.ssp", Path(dist) / cosim.CONTROLLER_FMU,
                 Path(dist) / cosim.PLANT_FMUS[preset], stop_time=len(prog.u_ref) * h,
                 controller_parameters=values, plant_parameters={"seed": int(seed)})
-            if show_progress:
-                sys.stderr.write(f"table2 libcosim {preset} {pset} ...\n")
-            lc = cosim.libcosim_closed_loop(path, Path(dist) / cosim.CONTROLLER_FMU,
-                                            Path(dist) / cosim.PLANT_FMUS[preset], prog.u_ref,
-                                            prog.direction, h, record=RECORD)
-            fj = cosim.run_controlled(dist, preset, prog.u_ref, prog.direction, h, values,
-                                      seed=seed, record=RECORD, exchange="jacobi")
+            lc = cosim.libcosim_closed_loop(
+                path, Path(dist) / cosim.CONTROLLER_FMU, Path(dist) / cosim.PLANT_FMUS[preset],
+                prog.u_ref, prog.direction, h, record=RECORD,
+                label=f"table2 {preset:9s} {pset:7s} libcosim" if show_progress else None)
+            fj = cosim.run_controlled(
+                dist, preset, prog.u_ref, prog.direction, h, values, seed=seed, record=RECORD,
+                exchange="jacobi",
+                label=f"table2 {preset:9s} {pset:7s} fmpy-jacobi" if show_progress else None)
             equal = (np.array_equal(lc["y"][1:], fj["y"][1:])
                      and np.array_equal(lc["u"][1:], fj["u"][1:])
                      and np.array_equal(lc["u_c"], fj["u_c"]))
