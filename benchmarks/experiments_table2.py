@@ -6,6 +6,11 @@ three arm presets and prints Markdown tables:
 * Table 2 replica per preset and parameter set: J without / with control and
   the improvement per event, peak-to-peak and settling-time improvement, and
   the velocity rise/fall (motion) times with and without control;
+* contributions: control only (no shaping, ``shaping_samples = 1``,
+  ``smoothing = 1``), shaping only (``enable_control`` off) and both (the
+  defaults), also on plants whose arm-mode frequencies are 15% lower or
+  higher (the shaping's length is tuned on the nominal plant, the feedback
+  adapts);
 * ablations: the defaults with each ``supervise_*`` switch off in turn (and
   ``enable_control`` off: the reference rule alone);
 * baselines: fixed-order RLS with minimum-variance control (the same law with
@@ -14,10 +19,11 @@ three arm presets and prints Markdown tables:
 
 Usage::
 
-    python benchmarks/experiments_table2.py [--cycles 2] [--seed 0] [--quick]
+    python benchmarks/experiments_table2.py [--cycles 2] [--seed 0] [--quick] [--robust]
 
 ``--cycles 2`` (default): one learning cycle, the second one is measured;
-``--cycles 1``: cold start.
+``--cycles 1``: cold start.  ``--robust``: the defaults over seeds 0-3, cold
+and warm (worst event of 32 runs per preset).
 """
 from __future__ import annotations
 
@@ -73,6 +79,26 @@ def summary_row(label: str, results: dict[str, dict]) -> str:
     return f"| {label} | " + " | ".join(cells) + " |"
 
 
+def robust_table(params: ControllerParameters, seeds=(0, 1, 2, 3), cycles=(1, 2)) -> str:
+    """Worst case over seeds and cold/warm starts of every target quantity, per preset."""
+    lines = ["| preset | runs | mean J impr. (worst run) | worst event J impr. | worst p2p impr. | "
+             "worst settling impr. | max motion delay (ms) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, e in ARM.items():
+        jm, jw, pw, sw, dm = [], [], [], [], []
+        for seed in seeds:
+            for c in cycles:
+                m = run_events(PlantParameters(arm_extension=e), params, seed=seed, cycles=c)["metrics"]
+                jm.append(np.mean([m[ev]["J_improvement"] for ev in EVENT_NAMES]))
+                jw.append(min(m[ev]["J_improvement"] for ev in EVENT_NAMES))
+                pw.append(min(m[ev]["p2p_improvement"] for ev in EVENT_NAMES))
+                sw.append(min(m[ev]["settling_improvement"] for ev in EVENT_NAMES))
+                dm.append(max(m[ev]["motion_delay"] for ev in EVENT_NAMES))
+        lines.append(f"| {name} | {len(jm)} | {100 * min(jm):.1f}% | {100 * min(jw):.1f}% | "
+                     f"{100 * min(pw):.1f}% | {100 * min(sw):.1f}% | {1e3 * max(dm):.0f} |")
+    return "\n".join(lines)
+
+
 def run_all(params: ControllerParameters, seed: int, cycles: int,
             plant_changes: dict | None = None) -> dict[str, dict]:
     out = {}
@@ -89,7 +115,12 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="defaults and paper only")
+    ap.add_argument("--robust", action="store_true", help="defaults over seeds 0-3, cold and warm")
     args = ap.parse_args()
+    if args.robust:
+        print("### defaults, worst case over seeds 0-3, cold and warm starts\n")
+        print(robust_table(ControllerParameters.preset("default")))
+        return
     t0 = time.time()
     default = ControllerParameters.preset("default")
     paper = ControllerParameters.preset("paper")
@@ -104,16 +135,27 @@ def main() -> None:
         return
     head = ("| variant | " + " | ".join(f"{p}: mean / worst J impr. %, max delay ms" for p in ARM)
             + " |\n| --- |" + " --- |" * len(ARM))
-    rows = [summary_row("defaults", res_d), summary_row("paper preset", res_p)]
-    for switch in ("enable_control", "supervise_order", "supervise_mean",
+    rows = [summary_row("defaults (shaping + control)", res_d),
+            summary_row("paper preset", res_p)]
+    control_only = default.replace(shaping_samples=1, smoothing=1.0)
+    shaping_only = default.replace(enable_control=False)
+    rows.append(summary_row("control only (shaping_samples=1, smoothing=1)",
+                            run_all(control_only, args.seed, args.cycles)))
+    rows.append(summary_row("shaping only (enable_control=False)",
+                            run_all(shaping_only, args.seed, args.cycles)))
+    f0 = PlantParameters().arm_mode_frequencies_extended
+    for scale in (0.85, 1.15):
+        fr = {"arm_mode_frequencies_extended": tuple(scale * f for f in f0)}
+        for label, prm in (("control only", control_only), ("shaping only", shaping_only),
+                           ("both (defaults)", default)):
+            rows.append(summary_row(f"arm modes x{scale}: {label}",
+                                    run_all(prm, args.seed, args.cycles, fr)))
+    for switch in ("supervise_order", "supervise_mean",
                    "supervise_identifiability", "supervise_change", "supervise_transient",
                    "direction_memory"):
         rows.append(summary_row(f"defaults, {switch}=False",
                                 run_all(default.replace(**{switch: False}), args.seed, args.cycles)))
     # the same ablations where the adaptive correction does all the work (no shaping)
-    control_only = default.replace(shaping_samples=1, smoothing=1.0)
-    rows.append(summary_row("control only (shaping_samples=1, smoothing=1)",
-                            run_all(control_only, args.seed, args.cycles)))
     for switch in ("supervise_order", "supervise_mean", "supervise_identifiability",
                    "supervise_change", "supervise_transient", "direction_memory"):
         rows.append(summary_row(f"control only, {switch}=False",
@@ -128,6 +170,13 @@ def main() -> None:
     rows.append(summary_row("control only, n_max=n_init=8",
                             run_all(control_only.replace(n_max=8, n_init=8), args.seed,
                                     args.cycles)))
+    rows.append(summary_row("defaults, n_max=n_init=8",
+                            run_all(default.replace(n_max=8, n_init=8), args.seed, args.cycles)))
+    rows.append(summary_row("defaults, F-test order both ways (order_persistence_down=3)",
+                            run_all(default.replace(order_persistence_down=3), args.seed,
+                                    args.cycles)))
+    rows.append(summary_row("defaults, F-test order up from n_init=2",
+                            run_all(default.replace(n_init=2), args.seed, args.cycles)))
     rows.append(summary_row("reference rule only: eq. 15 with a_s=0.05, no shaping, no control",
                             run_all(default.replace(shaping_samples=1, smoothing=0.05,
                                                     enable_control=False), args.seed,

@@ -15,33 +15,62 @@ Presets
 -------
 ``PRESETS["default"]``
     The project's best documented set, chosen on the Python closed loop of
-    ``scenarios/closed_loop.py`` (plant models, 3 arm presets, seeds 0-3;
-    figures in the controller issue's closing note and from
-    ``benchmarks/experiments_table2.py``):
+    ``scenarios/closed_loop.py`` on the *corrected* plant (commit 384b152:
+    first arm bending participation 1.167; arm ringing is ~94% of J at full
+    extension), 3 arm presets, seeds 0-3, cold (1 cycle) and warm (2 cycles)
+    starts; figures from ``benchmarks/experiments_table2.py`` and the
+    controller issue's closing note.  Minima below are over all 4 events x 4
+    seeds x {cold, warm} (32 runs per preset).
 
     * ``n_max = n_init = 12``, ``order_persistence = 3`` (the paper's N_f,
-      for increases) and ``order_persistence_down = 100000`` (decreases need
-      100000 consistent F-tests, i.e. practically never): the F-tests run and
-      are reported (``order_test``), but the accepted order stays at 12.  On
-      the closed-loop data the F-test indicates orders 2-10; lower orders
-      destabilised the loop (symmetric N_f = 3 or no rule: J worse by orders
-      of magnitude, motion wrecked; starting at 4 or 8 and letting the F-test
-      raise the order: divergence at full extension, where the F-test stopped
-      at 8-9); a fixed order 8 was unstable at full extension, 10 marginal,
-      12 and 16 stable.
+      for increases) and ``order_persistence_down = 100000`` (decreases
+      practically never): the F-tests run and are reported (``order_test``),
+      but the accepted order stays at 12.  Evidence on the corrected plant
+      (defaults otherwise, seeds 0-1): symmetric N_f = 3 diverges at mid
+      (J -2119%) and extended (-20%, motion wrecked, delay 1455 ms);
+      ``order_persistence_down = 50``: extended diverges (worst J -30%);
+      starting at ``n_init = 2`` and letting the F-test raise the order:
+      extended diverges (-525%); ``n_init = 6``: extended p2p 53%, settling
+      worse than without control; a fixed order 8 (``n_max = n_init = 8``):
+      extended J 86.5% worst but p2p 57% and a motion delay of 670 ms on one
+      run (loop oscillating); fixed 10: seeds 0-1 fine, seeds 0-3 cold/warm
+      one extended run with settling -15% (p2p 71%); fixed 12: every run
+      within the targets at mid and extended.  The build capacity of the
+      controller FMU therefore follows this n_max (12), not the contract's 8.
+      Control only (no shaping), n_max 8 vs 12 at weight 3: mid 71.1 vs
+      74.3%, extended 77.0 vs 86.8% mean J; lower weights at n_max 8 diverge.
     * ``forgetting = 0.998``, ``estimation_window = 300``: estimation only for
       0.75 s after each move event (closed-loop data between moves carry no
-      information); 0.99 gave noisier 24-parameter models and occasional
-      divergence.
+      information).
     * ``horizon = 20``, ``control_horizon = 5``, ``relative_weight``,
-      ``control_weight = 3``: GPC with a weight relative to the model's gain;
-      weights <= 1 were faster but diverged on some runs, 3 never did.
-    * ``shaping_samples = 46``: the step of ``u_ref`` becomes a 115 ms ramp.
-      In this plant J is dominated by the rigid-body acceleration of the
-      carriage (the accelerometer measures absolute acceleration) and by the
-      sensor bias, not by the arm modes; a ramp spends the motion-delay budget
-      (100 ms) on the least acceleration energy.  Measured motion delay 82-93
-      ms.  ``smoothing`` (eq. 15) keeps the paper's 0.95.
+      ``control_weight = 3``: GPC with a weight relative to the model's gain.
+      With shaping on, weights 0.3 and 1 diverge at full extension (seeds
+      0-1, L = 24-40: worst J down to -374%); 3 never did.  Without shaping
+      (control only) 0.3-1 give 1-5 points more J at mid/extended but do
+      not reach the p2p target either (the first acceleration peak of a step
+      is beyond any feedback's reach, one sample of computation delay plus
+      3 ms servo delay).
+    * ``shaping_samples = 30``: a step of ``u_ref`` becomes a 75 ms ramp
+      (moving average).  Sweep L = 24-46 (seeds 0-3, cold/warm): the mid
+      settling target (-80%) needs L <= 30 (L 32: 80.3%, 34: 79.5%, 46:
+      75.5%: the ramp itself is longer than the settling allowed), the
+      extended peak-to-peak target (-75%) needs L >= 28 (24: 75.6% on seeds
+      0-1 only, 28: 75.5%, 30: 75.5%, 32: 74.9%); 30 is the longest ramp that
+      keeps both, for the most rigid-body reduction at the retracted arm.
+      Motion delay 55-70 ms (budget 100 ms).  A longer ramp helps only the
+      retracted arm (L 46: J 67.6% mean, still below the targets, see below).
+      ``smoothing`` (eq. 15) keeps the paper's 0.95 (0.5 and 0.3 changed
+      nothing that matters).
+      Retracted arm: no target is reachable there within the 100 ms motion
+      budget.  J is the rigid acceleration pulse of the carriage, the 10 mV
+      sensor bias (0.026 V^2 in 256 samples) and their cross term
+      ``2 b sum(a) = +-0.041 V^2``; reaching 90% of the speed change within
+      145 ms forces ``sum(a)`` into 58 samples, and the best open-loop command
+      with exact plant knowledge (``benchmarks/shaping_bound.py``) gives at
+      most 64-65% on the two events whose acceleration has the bias' sign
+      (83-84% on the other two, 74% mean), with settling no better than the
+      uncontrolled run.  The arm modes are above the 50 Hz filter there
+      (64 Hz), so the feedback has nothing to damp.
     * ``correction_limit = 0.5`` V with ``correction_run = 20``: divergence
       guard (a correction held at its bound for 50 ms sends the controller to
       the transient mode).
@@ -249,7 +278,7 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "transient mode 0 (smoothed reference only) after changes, divergence and failed "
        "closed-loop stability checks; False also disables the stability check"),
     # ---- project additions ------------------------------------------------
-    _S("shaping_samples", int, 46, 1, 4000, "sample",
+    _S("shaping_samples", int, 30, 1, 4000, "sample",
        "length L of a moving-average pre-filter of u_ref before eq. (15) (a step becomes a "
        "ramp over L samples: least rigid-body acceleration energy per motion delay); 1 = off"),
     _S("control_horizon", int, 5, 1, 200, "sample",

@@ -359,13 +359,25 @@ class SupervisoryAdaptiveController:
             Non-finite ``y`` or ``u_ref``, or ``direction`` not in {-1, 0, 1}
             (the state is left unchanged).
         """
-        if not (math.isfinite(y) and math.isfinite(u_ref)):
+        # validate everything before touching the state (the FMU adapter skips a bad
+        # sample on ValueError and relies on the state being unchanged)
+        try:
+            yf = float(y)
+            uf = float(u_ref)
+        except (TypeError, ValueError):
+            raise ValueError(f"y and u_ref must be finite real numbers, got y={y!r}, "
+                             f"u_ref={u_ref!r}") from None
+        if not (math.isfinite(yf) and math.isfinite(uf)):
             raise ValueError(f"y and u_ref must be finite, got y={y!r}, u_ref={u_ref!r}")
-        if isinstance(direction, bool) or direction not in (-1, 0, 1):
+        try:
+            bad_dir = isinstance(direction, bool) or direction not in (-1, 0, 1)
+        except TypeError:   # e.g. an array
+            bad_dir = True
+        if bad_dir:
             raise ValueError(f"direction must be -1, 0 or 1, got {direction!r}")
         p = self.params
-        y = float(y)
-        u_ref = float(u_ref)
+        y = yf
+        u_ref = uf
         direction = int(direction)
         self._t += 1
 

@@ -87,16 +87,43 @@ def test_wrong_types_and_unknown_names_rejected():
         SupervisoryAdaptiveController(horizn=4)
 
 
-def test_step_rejects_bad_inputs_without_changing_state():
+def _same_state(a, b) -> bool:
+    """Nested equality of two get_state() results (arrays compared exactly)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(
+            _same_state(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return (isinstance(b, (list, tuple)) and len(a) == len(b)
+                and all(_same_state(x, z) for x, z in zip(a, b)))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+    return a == b or (a != a and b != b)
+
+
+@pytest.mark.parametrize("args", [
+    (float("nan"), 0.0, 0), (float("inf"), 0.0, 1), (0.0, float("-inf"), 0),
+    (0.0, float("nan"), -1), (0.0, 0.0, 2), (0.0, 0.0, -2), (0.0, 0.0, 0.5),
+    (0.0, 0.0, True), (0.0, 0.0, float("nan")), (0.0, 0.0, "1"), ("x", 0.0, 0),
+    (None, 0.0, 0), (0.0, 0.0, np.array([1, 1])),
+])
+def test_step_rejects_bad_inputs_without_changing_state(args):
+    """Non-finite y / u_ref, direction outside {-1, 0, 1}: ValueError, complete state unchanged."""
+    prog = _program(1)
     sac = SupervisoryAdaptiveController()
-    sac.step(0.01, 0.0, 0)
+    plant = CMMPlant(PlantParameters(arm_extension=ARM["mid"], seed=2))
+    k_mid = int(prog.events["start(+X)"]) + 25          # mid-run, estimating
+    _, out = _drive(sac, plant, prog, 0, k_mid, plant.outputs())
     before = sac.get_state()
-    for args in ((float("nan"), 0.0, 0), (0.0, float("inf"), 0), (0.0, 0.0, 2)):
-        with pytest.raises(ValueError):
-            sac.step(*args)
-    after = sac.get_state()
-    assert after["t"] == before["t"]
-    assert np.array_equal(after["ident"]["S"], before["ident"]["S"])
+    with pytest.raises(ValueError):
+        sac.step(*args)
+    assert _same_state(sac.get_state(), before)
+    # and the next good sample gives what an untouched twin gives
+    twin = SupervisoryAdaptiveController()
+    twin.set_state(before)
+    a = sac.step(out.y, float(prog.u_ref[k_mid]), int(prog.direction[k_mid]))
+    b = twin.step(out.y, float(prog.u_ref[k_mid]), int(prog.direction[k_mid]))
+    for key in OUTPUT_NAMES:
+        assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
 
 
 # ------------------------------------------------------------------- outputs
@@ -292,18 +319,32 @@ def test_closed_loop_reduces_J_against_the_uncontrolled_plant():
     r = run_events(plant, PRESETS["default"], seed=0, program=prog, cycles=2)
     m = r["metrics"]
     for e in EVENT_NAMES:
-        # measured with the defaults (seeds 0-2): 0.785-0.903 per event, delay 85-93 ms
-        assert m[e]["J_improvement"] > 0.75, (e, m[e])
+        # measured with the defaults on this program (seeds 0-2, nominal plant and arm
+        # modes 15% lower): 0.943-0.981 per event, motion delay 55-68 ms
+        assert m[e]["J_improvement"] > 0.90, (e, m[e])
         assert m[e]["motion_delay"] < 0.1, (e, m[e])
     # the uncontrolled run really is u = u_ref
     assert np.array_equal(r["without"]["u"], np.tile(prog.u_ref, 2))
-    # the adaptive correction improves on the reference rule alone (same runs, control off);
-    # measured (seeds 0-2): sum of J with control 5-6% below the reference rule alone
+
+
+@pytest.mark.parametrize("scale, ratio", [(1.0, 0.93), (0.85, 0.75)])
+def test_adaptive_correction_improves_on_the_shaping_alone(scale, ratio):
+    """Same runs with enable_control off: the feedback's own share of the reduction.
+
+    Measured (seeds 0-2, sum of J over the four events, control on / off):
+    0.77-0.86 on the nominal plant (the ramp length is tuned there), 0.60-0.64
+    with every arm mode 15% lower (the ramp no longer fits, the feedback adapts).
+    """
+    prog = MotionProgram.standard(short=True)
+    f0 = PlantParameters().arm_mode_frequencies_extended
+    plant = PlantParameters(arm_extension=ARM["extended"],
+                            arm_mode_frequencies_extended=tuple(scale * f for f in f0))
+    r_on = run_events(plant, PRESETS["default"], seed=0, program=prog, cycles=2)
     r_off = run_events(plant, PRESETS["default"].replace(enable_control=False), seed=0,
                        program=prog, cycles=2)
-    j_on = sum(m[e]["J_with"] for e in EVENT_NAMES)
+    j_on = sum(r_on["metrics"][e]["J_with"] for e in EVENT_NAMES)
     j_off = sum(r_off["metrics"][e]["J_with"] for e in EVENT_NAMES)
-    assert j_on < j_off
+    assert j_on < ratio * j_off, (j_on, j_off)
 
 
 def test_stability_check_agrees_with_python_control_poles():
