@@ -9,14 +9,16 @@ A missing module is skipped, so the controller FMU is built as soon as
 For each FMU, a staging folder is filled with uniquely named modules (PythonFMU
 #228: FMUs share Python modules by name within a process)::
 
-    <ID>_slave.py          generated slave script: class <ID>(adapter), SPEC
-    <ID>_fmi_base.py       fmu_src/fmi_base.py   (imports rewritten)
-    <ID>_state_codec.py    fmu_src/state_codec.py
-    <ID>_<adapter>.py      fmu_src/<adapter>.py
+    <TAG>_slave.py         generated slave script: class <ID>(adapter), SPEC
+    <TAG>_fmi_base.py      fmu_src/fmi_base.py   (imports rewritten)
+    <TAG>_state_codec.py   fmu_src/state_codec.py
+    <TAG>_<adapter>.py     fmu_src/<adapter>.py
     <ID>_vendor/<pkg>/     the project packages (plant_models, controller)
     <ID>_buildenv.json     site-packages and libpython of the build Python
 
-and handed to ``pythonfmu.FmuBuilder``. Then the binary
+with ``<TAG> = <ID>_<token>``, the token a hash of the build's Python code
+(:func:`build_token`: two builds of one FMU, e.g. of another capacity, must
+not share modules either), and handed to ``pythonfmu.FmuBuilder``. Then the binary
 ``binaries/linux64/<ID>.so`` is patched (patchelf): NEEDED
 ``lib<ID>_pyload.so`` (built with gcc from ``fmu_src/pyload_shim.c``) and
 RUNPATH ``$ORIGIN``, so that non-Python hosts (C/C++ programs) can load the
@@ -84,8 +86,8 @@ def _add_build_site_packages():
 
 _add_build_site_packages()
 
-from {mi}_fmi_base import FmuSpec as _FmuSpec
-from {mi}_{adapter_module} import {adapter_class} as _Adapter
+from {tag}_fmi_base import FmuSpec as _FmuSpec
+from {tag}_{adapter_module} import {adapter_class} as _Adapter
 
 _SPEC_JSON = {spec_json!r}
 
@@ -96,6 +98,8 @@ class {mi}(_Adapter):
     # no method here: pythonfmu re-executes this script on every
     # fmi2Instantiate (see fmi_base.keep_module_globals)
     SPEC = _FmuSpec.from_json(_SPEC_JSON)
+    #: prefix of this build's module names (see fmu_src.build.build_token)
+    MODULE_TAG = "{tag}"
 '''
 
 
@@ -278,7 +282,8 @@ def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
     from fmu_src.fmi_base import documentation_html
 
     mi = spec.model_identifier
-    prefix = f"{mi}_"
+    tag = f"{mi}_{build_token(spec, adapter_dir)}"
+    prefix = f"{tag}_"
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"sacfmu_{mi}_") as td:
@@ -303,9 +308,9 @@ def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
         env = stage / f"{mi}_buildenv.json"
         env.write_text(json.dumps(_build_env(), indent=1), encoding="utf-8")
         files.append(env)
-        script = stage / f"{mi}_slave.py"
+        script = stage / f"{tag}_slave.py"
         script.write_text(_SLAVE_TEMPLATE.format(
-            mi=mi, adapter_module=spec.adapter_module, adapter_class=spec.adapter_class,
+            mi=mi, tag=tag, adapter_module=spec.adapter_module, adapter_class=spec.adapter_class,
             spec_json=spec.to_json(), description=spec.description.replace('"', "'")),
             encoding="utf-8")
         doc = root / "documentation"
@@ -320,6 +325,40 @@ def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
         if getattr(spec, "error_status", False):
             _add_status_forwarder(fmu, mi, root)
     return fmu
+
+
+def build_token(spec, adapter_dir: Path | None = None) -> str:
+    """Content hash that makes an FMU build's Python module names unique.
+
+    pythonfmu FMUs share Python modules by name within a process (PythonFMU
+    #228), and that holds for two *builds* of one FMU too (another capacity,
+    another version of the code): the second would silently run the first
+    one's modules. The helper and adapter modules, the slave script and the
+    private import of the bundled packages are therefore named
+    ``<ID>_<token>_...``, with the token a hash of everything the FMU's
+    Python code is made of (the spec, the helper and adapter sources and the
+    bundled packages). Identical builds share a token and their (identical)
+    modules; any difference gives new names.
+
+    Returns
+    -------
+    str
+        12 hexadecimal digits.
+    """
+    import hashlib
+
+    digest = hashlib.sha256(spec.to_json().encode("utf-8"))
+    for h in _HELPERS + (spec.adapter_module,):
+        src = (Path(adapter_dir) if adapter_dir is not None and h == spec.adapter_module
+               else HERE) / f"{h}.py"
+        digest.update(h.encode() + b"\0" + src.read_bytes() + b"\0")
+    for pkg in spec.packages:
+        base = _package_dir(pkg)
+        for f in sorted(base.rglob("*.py")):
+            if "__pycache__" in f.parts:
+                continue
+            digest.update(f.relative_to(base).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
 
 
 def default_capacity() -> int:

@@ -515,7 +515,9 @@ def import_bundled(package: str, vendor_dir: Optional[Path], alias: str) -> Any:
     return module
 
 
-#: Status forwarders loaded in this process, by model identifier.
+#: Status forwarders loaded in this process: (model identifier, binary path) -> library.
+#: One FMU extracted twice (fmpy and libcosim in one process) gives two loaded
+#: forwarders that share this module: each instance reports to its own.
 _STATUS_LIBS: dict = {}
 
 
@@ -655,9 +657,9 @@ class ThinSlave(Fmi2Slave):
             if not self.SPEC.error_status or not self.resources:
                 return
             mi = self.SPEC.model_identifier
-            lib = _STATUS_LIBS.get(mi)
+            so = (Path(self.resources).parent / "binaries" / "linux64" / f"{mi}.so").resolve()
+            lib = _STATUS_LIBS.get((mi, str(so)))
             if lib is None:
-                so = Path(self.resources).parent / "binaries" / "linux64" / f"{mi}.so"
                 if not so.is_file():
                     return
                 lib = ctypes.PyDLL(str(so))
@@ -665,7 +667,7 @@ class ThinSlave(Fmi2Slave):
                     return  # built without gcc: latched errors (Python hosts)
                 lib.sacfmu_report.argtypes = [ctypes.c_int, ctypes.c_char_p]
                 lib.sacfmu_report.restype = None
-                _STATUS_LIBS[mi] = lib
+                _STATUS_LIBS[(mi, str(so))] = lib
             self._status_lib = lib
         except Exception as exc:  # noqa: BLE001
             self._status_lib = None
@@ -691,7 +693,8 @@ class ThinSlave(Fmi2Slave):
         """A project package bundled in this FMU's resources (private import)."""
         mi = self.SPEC.model_identifier
         vendor = Path(self.resources) / f"{mi}_vendor" if self.resources else None
-        return import_bundled(package, vendor, f"_sacfmu_{mi}")
+        # the build's module tag (fmu_src.build.build_token): unique per build
+        return import_bundled(package, vendor, f"_sacfmu_{getattr(self, 'MODULE_TAG', mi)}")
 
     # ---------------------------------------------------------------- helpers
     def _params(self) -> dict:
@@ -1005,8 +1008,13 @@ class ThinSlave(Fmi2Slave):
             return raw
         except Exception as exc:  # noqa: BLE001
             reason = f"{type(exc).__name__}: {exc}"
-            lib = _STATUS_LIBS.get(getattr(getattr(cls, "SPEC", None), "model_identifier", ""))
-            if lib is not None:
+            mi = getattr(getattr(cls, "SPEC", None), "model_identifier", "")
+            # no instance here: report to every forwarder of this FMU (the one
+            # running this call returns fmi2Error; the others clear the level
+            # at the start of their next call)
+            for (lib_mi, _), lib in list(_STATUS_LIBS.items()):
+                if lib_mi != mi:
+                    continue
                 try:
                     lib.sacfmu_report(2, f"deSerializeFMUstate: bytes rejected ({reason})"
                                       .encode("utf-8", "replace")[:400])

@@ -12,6 +12,7 @@ import dataclasses
 import math
 import struct
 import xml.etree.ElementTree as ET
+import re
 import zipfile
 from pathlib import Path
 
@@ -122,7 +123,7 @@ def test_module_names_are_unique_per_fmu(fmu_dir):
         top = {n.split("/")[1].removesuffix(".py") for n in names
                if n.startswith("resources/") and n.count("/") >= 1}
         top -= {"slavemodule.txt", "pythonfmu"}  # pythonfmu: the same 0.7.0 copy in all
-        assert slave == f"{fmu.stem}_slave"
+        assert re.fullmatch(rf"{fmu.stem}_[0-9a-f]{{12}}_slave", slave), slave
         for t in top:
             assert t.startswith(fmu.stem + "_"), t
             assert t not in seen, (t, fmu.name, seen.get(t))
@@ -130,6 +131,22 @@ def test_module_names_are_unique_per_fmu(fmu_dir):
         # the project packages are bundled (no dependency on the checkout)
         for pkg in packages[fmu.stem]:
             assert f"resources/{fmu.stem}_vendor/{pkg}/__init__.py" in names
+
+
+def test_build_token_separates_builds_of_one_fmu():
+    """Two builds of one FMU (another capacity, other code) get other module names.
+
+    Found in CI: a session that loaded the controller FMU of one build and then
+    that of another (capacity 12) ran the first build's modules in the second.
+    """
+    from fmu_src.build import build_token
+
+    by = {n: {s.model_identifier: s for s in fmu_specs(n)} for n in (8, 12)}
+    ctl = "SupervisoryAdaptiveController"
+    assert build_token(by[8][ctl]) == build_token(by[8][ctl])
+    assert build_token(by[8][ctl]) != build_token(by[12][ctl])
+    # the plant FMUs do not depend on the controller's capacity
+    assert build_token(by[8]["CMMPlant"]) == build_token(by[12]["CMMPlant"])
 
 
 def test_binary_is_patched_for_non_python_hosts(fmu_dir):

@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import re
 import zipfile
 from pathlib import Path
 
@@ -252,7 +253,7 @@ _SIDE_BY_SIDE = r'''
 import sys, numpy as np
 from pathlib import Path
 sys.path.insert(0, {tests!r})
-from test_fmu_plant import Fmu, _python_run, _u, _bits, H, PLANTS
+from test_fmu_plant import Fmu, _python_run, _u, _bits, _tagged, H, PLANTS
 from plant_models import PRESETS, PlantParameters
 d = Path({dist!r})
 u = _u(60)
@@ -261,14 +262,14 @@ refs = []
 for i in range(20):
     f = Fmu(d / "CMMPlant_mid.fmu", f"i{{i}}")
     got = f.run(u)
-    mod = sys.modules["CMMPlant_mid_slave"]
+    mod = sys.modules[_tagged("CMMPlant_mid", "slave")]
     refs.append(sys.getrefcount(mod.__dict__))
     f.close()
 ref = _python_run(PlantParameters(arm_extension=PRESETS["mid"]), u, [H] * 60)
 assert np.array_equal(_bits(got), _bits(ref))
 # balanced: the wrapper drops one reference per instantiation, the slave adds one
 assert len(set(refs[1:])) == 1, refs
-kept = sys.modules["CMMPlant_mid_fmi_base"]._KEPT_GLOBALS_COUNT[0]
+kept = sys.modules[_tagged("CMMPlant_mid", "fmi_base")]._KEPT_GLOBALS_COUNT[0]
 assert kept == 20, kept
 # the four plant FMUs side by side, several instances alive at once
 insts = [(n, Fmu(d / f"{{n}}.fmu", f"s{{j}}")) for j in range(2) for n in PLANTS]
@@ -427,14 +428,21 @@ _INSTANTIATE_20 = r'''
 import sys
 from pathlib import Path
 sys.path.insert(0, {tests!r})
-from test_fmu_plant import Fmu
+from test_fmu_plant import Fmu, _tagged
 for i in range(20):
     f = Fmu(Path({fmu!r}), f"i{{i}}")
     f.run([0.1] * 5)
     f.close()
-    print(sys.getrefcount(sys.modules["CMMPlant_mid_slave"].__dict__), flush=True)
+    print(sys.getrefcount(sys.modules[_tagged("CMMPlant_mid", "slave")].__dict__), flush=True)
 print("SURVIVED")
 '''
+
+
+def _tagged(mi: str, name: str) -> str:
+    """The loaded module ``<mi>_<build token>_<name>`` (see fmu_src.build.build_token)."""
+    found = [m for m in sys.modules if re.fullmatch(rf"{mi}_[0-9a-f]{{12}}_{name}", m)]
+    assert len(found) == 1, found
+    return found[0]
 
 
 def test_pythonfmu_globals_fault_without_the_compensation(fmu_dir, tmp_path):
@@ -444,7 +452,7 @@ def test_pythonfmu_globals_fault_without_the_compensation(fmu_dir, tmp_path):
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for info in zin.infolist():
             data = zin.read(info.filename)
-            if info.filename == "resources/CMMPlant_mid_slave.py":
+            if re.fullmatch(r"resources/CMMPlant_mid_[0-9a-f]{12}_slave\.py", info.filename):
                 text = data.decode()
                 assert "    SPEC = _FmuSpec" in text
                 data = text.replace("    SPEC = _FmuSpec",
