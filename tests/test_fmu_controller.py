@@ -377,8 +377,8 @@ def test_build_capacity_n_max_12_from_the_command_line(tmp_path):
             [f"{key}[{i}]" for i in range(first, first + 12)]
     nmax = next(sv for sv in root.iter("ScalarVariable") if sv.get("name") == "n_max")
     assert nmax.find("Integer").get("start") == "12" and nmax.find("Integer").get("max") == "12"
-    # a second build of the same model identifier shares the first one's Python
-    # modules within a process (PythonFMU #228): run it in a fresh process
+    # run in a fresh process: this one has the n_max = 8 build loaded (two
+    # builds in one process are the build test's concern, fmu_src.build.build_token)
     code = _CAP12.format(tests=str(Path(__file__).parent), path=str(path))
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "CAP12-OK" in r.stdout, (r.stdout + r.stderr)[-3000:]
@@ -404,3 +404,34 @@ assert not bad, bad
 f.close()
 print("CAP12-OK")
 '''
+
+
+def test_error_status_in_two_extractions_of_the_fmu_in_one_process(fmu_dir):
+    """fmpy and libcosim each extract the FMU: two loaded forwarders, one Python module.
+
+    Each instance must report its errors to its own forwarder (else its
+    calls would return fmi2OK / fmi2Discard instead of fmi2Error).
+    """
+    from fmpy import extract
+    from fmpy.fmi1 import FMICallException
+
+    path = fmu_dir / f"{MI}.fmu"
+    insts = []
+    try:
+        for i in range(2):
+            _UNZIPPED[str(path)] = extract(str(path))  # a new folder each time
+            insts.append(Ctl(path, f"twodirs{i}"))
+        assert insts[0].fmu.unzipDirectory != insts[1].fmu.unzipDirectory
+        for f in insts:
+            with pytest.raises(FMICallException) as exc:
+                f.set("horizon", 3)  # fixed parameter after initialization
+            assert exc.value.status == 3
+            with pytest.raises(FMICallException) as exc:
+                f.fmu.deSerializeFMUstate(b"not a state" * 8)
+            assert exc.value.status == 3
+            with pytest.raises(FMICallException) as exc:
+                f.fmu.doStep(0.0, 2 * H)
+            assert exc.value.status == 3
+    finally:
+        for f in insts:
+            f.close()
