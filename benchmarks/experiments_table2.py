@@ -74,8 +74,11 @@ def summary_row(label: str, results: dict[str, dict]) -> str:
     cells = []
     for preset, r in results.items():
         s = r["summary"]
+        m = r["metrics"]
+        p2p = min(m[e]["p2p_improvement"] for e in EVENT_NAMES)
+        st = min(m[e]["settling_improvement"] for e in EVENT_NAMES)
         cells.append(f"{100 * s['J_improvement_mean']:.1f} / {100 * s['J_improvement_min']:.1f} / "
-                     f"{1e3 * s['motion_delay_max']:.0f}")
+                     f"{100 * p2p:.0f} / {100 * st:.0f} / {1e3 * s['motion_delay_max']:.0f}")
     return f"| {label} | " + " | ".join(cells) + " |"
 
 
@@ -133,7 +136,7 @@ def main() -> None:
     if args.quick:
         print(f"({time.time() - t0:.0f} s)")
         return
-    head = ("| variant | " + " | ".join(f"{p}: mean / worst J impr. %, max delay ms" for p in ARM)
+    head = ("| variant | " + " | ".join(f"{p}: mean / worst J, worst p2p, worst settling impr. %, max delay ms" for p in ARM)
             + " |\n| --- |" + " --- |" * len(ARM))
     rows = [summary_row("defaults (shaping + control)", res_d),
             summary_row("paper preset", res_p)]
@@ -164,6 +167,10 @@ def main() -> None:
     rows.append(summary_row("control only, estimation_window=0 (always estimating)",
                             run_all(control_only.replace(estimation_window=0), args.seed,
                                     args.cycles)))
+    rows.append(summary_row("control only, estimation_window=0, supervise_identifiability=False",
+                            run_all(control_only.replace(estimation_window=0,
+                                                         supervise_identifiability=False),
+                                    args.seed, args.cycles)))
     rows.append(summary_row("control only, increment_model=False",
                             run_all(control_only.replace(increment_model=False), args.seed,
                                     args.cycles)))
@@ -187,8 +194,14 @@ def main() -> None:
                          shaping_samples=1, estimation_window=0, supervise_transient=False,
                          supervise_change=False, direction_memory=False)
     rows.append(summary_row(f"baseline: RLS order {k} + minimum variance", run_all(mv, args.seed, args.cycles)))
+    mv8 = mv.replace(n_max=8, n_init=8)
+    rows.append(summary_row("baseline: RLS order 8 + minimum variance",
+                            run_all(mv8, args.seed, args.cycles)))
     extra = {"servo_delay": PlantParameters().servo_delay + 0.0025}
-    rows.append(summary_row("baseline, plant +1 sample delay", run_all(mv, args.seed, args.cycles, extra)))
+    rows.append(summary_row(f"baseline order {k}, plant +1 sample delay",
+                            run_all(mv, args.seed, args.cycles, extra)))
+    rows.append(summary_row("baseline order 8, plant +1 sample delay",
+                            run_all(mv8, args.seed, args.cycles, extra)))
     rows.append(summary_row("defaults, plant +1 sample delay", run_all(default, args.seed, args.cycles, extra)))
     print("### Ablations and baselines\n")
     print(head)

@@ -27,40 +27,66 @@ Presets
       practically never): the F-tests run and are reported (``order_test``),
       but the accepted order stays at 12.  Evidence on the corrected plant
       (defaults otherwise, seeds 0-1): symmetric N_f = 3 diverges at mid
-      (J -2119%) and extended (-20%, motion wrecked, delay 1455 ms);
+      (J -2119%) and extended (-20%, motion wrecked, delay 1455 ms): on the
+      closed-loop data of the estimation windows the F-test indicates order
+      1-2 for 50-60% of the samples (orders 1-12 used in turn), and the
+      stability check of model + law (run on every model change) passes
+      these models: their loop is nominally stable, unstable on the plant;
       ``order_persistence_down = 50``: extended diverges (worst J -30%);
       starting at ``n_init = 2`` and letting the F-test raise the order:
       extended diverges (-525%); ``n_init = 6``: extended p2p 53%, settling
       worse than without control; a fixed order 8 (``n_max = n_init = 8``):
-      extended J 86.5% worst but p2p 57% and a motion delay of 670 ms on one
-      run (loop oscillating); fixed 10: seeds 0-1 fine, seeds 0-3 cold/warm
-      one extended run with settling -15% (p2p 71%); fixed 12: every run
-      within the targets at mid and extended.  The build capacity of the
+      seeds 0-3 cold/warm: extended diverges (worst event J -430%, motion
+      delay 1455 ms), mid worst p2p 50%; at order 8 the loop stays stable
+      only with the weight raised to 6-12, and then the feedback adds
+      nothing to the shaping (extended p2p 74.6-74.8%, below the target, as
+      with shaping alone); fixed 10: one extended run with
+      settling -15% and p2p 71%; fixed 12: every run within the targets at
+      mid and extended.  The build capacity of the
       controller FMU therefore follows this n_max (12), not the contract's 8.
       Control only (no shaping), n_max 8 vs 12 at weight 3: mid 71.1 vs
       74.3%, extended 77.0 vs 86.8% mean J; lower weights at n_max 8 diverge.
     * ``forgetting = 0.998``, ``estimation_window = 300``: estimation only for
       0.75 s after each move event (closed-loop data between moves carry no
-      information).
+      information).  With L = 30 (seeds 0-3, cold/warm): lambda 0.995 gives
+      extended p2p 74.8% (below the target), 0.999 the same as 0.998; window
+      200 diverges on one extended run (worst J -145%), 450 lowers the worst
+      extended settling to 85.8%.
     * ``horizon = 20``, ``control_horizon = 5``, ``relative_weight``,
       ``control_weight = 3``: GPC with a weight relative to the model's gain.
       With shaping on, weights 0.3 and 1 diverge at full extension (seeds
-      0-1, L = 24-40: worst J down to -374%); 3 never did.  Without shaping
+      0-1, L = 24-40: worst J down to -374%); at L = 30, seeds 0-3 cold/warm,
+      weight 2 leaves one extended run at p2p 60% and settling -15%, 3-5 are
+      equal (4: p2p 75.3%, 5: 75.2%); 3 is kept (the previous study's value,
+      the most feedback that never diverged).  Np 15/25, Nu 3/8,
+      model_interval 4, kalman_reset 10, transient_min_samples 20: within
+      0.5 points of every figure.  Without shaping
       (control only) 0.3-1 give 1-5 points more J at mid/extended but do
       not reach the p2p target either (the first acceleration peak of a step
       is beyond any feedback's reach, one sample of computation delay plus
       3 ms servo delay).
     * ``shaping_samples = 30``: a step of ``u_ref`` becomes a 75 ms ramp
-      (moving average).  Sweep L = 24-46 (seeds 0-3, cold/warm): the mid
-      settling target (-80%) needs L <= 30 (L 32: 80.3%, 34: 79.5%, 46:
-      75.5%: the ramp itself is longer than the settling allowed), the
-      extended peak-to-peak target (-75%) needs L >= 28 (24: 75.6% on seeds
-      0-1 only, 28: 75.5%, 30: 75.5%, 32: 74.9%); 30 is the longest ramp that
+      (moving average).  Sweep L = 24-46 (24, 36, 40: seeds 0-1 warm; 28, 30,
+      32, 34: seeds 0-3 cold and warm; 46: the old default, seed 0 warm):
+      the mid settling target (-80%) needs L <= 32 (32: 80.3%, 34: 79.5%,
+      36: 79.0%, 46: 75.5%: the ramp itself outlasts the settling allowed);
+      the extended peak-to-peak target (-75%) holds at 24 (75.6%), 28 (75.5%)
+      and 30 (75.5%) but not at 32 (74.9%) or 34 (74.4%) (the ramp's plateau,
+      2.04 V samples / L, plus the residual ringing; not monotonic in L
+      because of the moving average's nulls); 30 is the longest ramp that
       keeps both, for the most rigid-body reduction at the retracted arm.
       Motion delay 55-70 ms (budget 100 ms).  A longer ramp helps only the
       retracted arm (L 46: J 67.6% mean, still below the targets, see below).
-      ``smoothing`` (eq. 15) keeps the paper's 0.95 (0.5 and 0.3 changed
-      nothing that matters).
+      ``smoothing`` (eq. 15) keeps the paper's 0.95 (0.5 at L = 28-30: within
+      1 point of every figure).
+      L = 30 is close to the 14 Hz mode's null of the moving average (28.6
+      samples) and to the second null at the mid arm's 25 Hz (31.8), so the
+      ramp alone already takes most of the ringing on the nominal plant
+      (shaping only, seeds 0-3 cold/warm: mid 89.2%, extended 94.8% worst-run
+      mean J, extended p2p 74.9%, below the target; with the feedback 89.5%,
+      95.1%, p2p 75.5%).  With every arm mode 15% lower (seed 0, warm) the
+      ramp no longer fits and the feedback's share shows: extended p2p 69%
+      -> 82%, settling 79% -> 92%, mid J 89.6% -> 92.5%.
       Retracted arm: no target is reachable there within the 100 ms motion
       budget.  J is the rigid acceleration pulse of the carriage, the 10 mV
       sensor bias (0.026 V^2 in 256 samples) and their cross term
@@ -68,8 +94,9 @@ Presets
       145 ms forces ``sum(a)`` into 58 samples, and the best open-loop command
       with exact plant knowledge (``benchmarks/shaping_bound.py``) gives at
       most 64-65% on the two events whose acceleration has the bias' sign
-      (83-84% on the other two, 74% mean), with settling no better than the
-      uncontrolled run.  The arm modes are above the 50 Hz filter there
+      (83-84% on the other two, 74% mean), its settling 3% better to 72%
+      worse than the uncontrolled run's (the pulse lasts longer than the
+      uncontrolled settling time).  The arm modes are above the 50 Hz filter there
       (64 Hz), so the feedback has nothing to damp.
     * ``correction_limit = 0.5`` V with ``correction_run = 20``: divergence
       guard (a correction held at its bound for 50 ms sends the controller to
