@@ -184,17 +184,22 @@ def test_u_within_limits_for_every_fault(short_run):
         assert np.abs(u).max() <= np.abs(ts["u_ref_V"]).max() + p.correction_limit + 1e-12
 
 
-_NOT_RECOVERING = pytest.mark.xfail(strict=True, reason=(
-    "controller finding (issue 8): after this fault the adapted models differ lastingly from "
-    "the fault-free run (|u_c| 3-5x larger, occasional bursts at correction_limit), so J is "
-    "not back within 20% 2 s after the fault; see results/faults/summary.md"))
+_STUCK = pytest.mark.xfail(strict=True, reason=(
+    "controller finding (issue 8): the identifier keeps estimating on the frozen y (estimating "
+    "stays True, no supervision sees a constant measurement); after the release u_c sits at "
+    "correction_limit and J of the next stop is ~56x the fault-free run (full scenario), "
+    "back within 20% only after ~9 s; see results/faults/summary.md"))
+_BIAS = pytest.mark.xfail(strict=True, reason=(
+    "controller finding (issue 8): after a bias step of >= 0.01 V in the measurement the "
+    "adapted models differ lastingly from the fault-free run, with bursts of u_c at "
+    "correction_limit and J up to ~100x the fault-free run 15 s later (full scenario; "
+    "noise_mean, a cumulative mean by default, is still 0.018 V short of the new level "
+    "23 s after a 0.05 V step); see results/faults/summary.md"))
 
 
-# The short variant has 5 event windows after the stuck sensor's deadline, all in the
-# band; the full scenario (6 cycles of 1.5 s moves) shows later bursts for it too.
 @pytest.mark.parametrize("name", [
-    "sensor stuck",
-    pytest.param("sensor bias step", marks=_NOT_RECOVERING),
+    pytest.param("sensor stuck", marks=_STUCK),
+    pytest.param("sensor bias step", marks=_BIAS),
     "actuator saturation",
     "arm switch",
 ])
