@@ -29,9 +29,12 @@ Presets
       (defaults otherwise, seeds 0-1): symmetric N_f = 3 diverges at mid
       (J -2119%) and extended (-20%, motion wrecked, delay 1455 ms): on the
       closed-loop data of the estimation windows the F-test indicates order
-      1-2 for 50-60% of the samples (orders 1-12 used in turn), and the
-      stability check of model + law (run on every model change) passes
-      these models: their loop is nominally stable, unstable on the plant;
+      1-2 for 50-60% of the samples (orders 1-12 used in turn); the
+      stability check of model + law (run on every model change) rejects
+      some of them (mid, seed 0: mode 0 for 13.6% of the run against 5.8%
+      with the order held) but passes others whose loop is nominally stable
+      and unstable on the plant (correction at its 0.5 V limit 6.5% of the
+      time, never with the order held);
       ``order_persistence_down = 50``: extended diverges (worst J -30%);
       starting at ``n_init = 2`` and letting the F-test raise the order:
       extended diverges (-525%); ``n_init = 6``: extended p2p 53%, settling
