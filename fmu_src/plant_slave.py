@@ -106,7 +106,8 @@ def fmu_specs(n_max: int = 8) -> list[FmuSpec]:
     from plant_models import PRESETS
 
     common = dict(adapter_module="plant_slave", adapter_class="PlantSlave",
-                  packages=PACKAGES, sample_period=0.0025, fixed_step=False, stop_time=1.0)
+                  packages=PACKAGES, sample_period=0.0025, fixed_step=False, stop_time=1.0,
+                  error_status=True)
     specs = [FmuSpec(
         "CMMPlant",
         "CMM X axis with its horizontal arm (plant_models.CMMPlant); parameter "

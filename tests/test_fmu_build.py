@@ -157,10 +157,13 @@ def test_binary_is_patched_for_non_python_hosts(fmu_dir):
     pe = Path(sys.executable).parent / "patchelf"
     if not pe.is_file() or shutil.which("gcc") is None:
         pytest.skip("patchelf or gcc not available: FMUs work in Python hosts only")
+    # the pythonfmu binary sits behind the status forwarder (FmuSpec.error_status)
+    inner = "binaries/linux64/libCMMPlant_mid_pythonfmu.so"
     with zipfile.ZipFile(fmu_dir / "CMMPlant_mid.fmu") as z:
-        z.extract("binaries/linux64/CMMPlant_mid.so", fmu_dir / "x")
+        assert "binaries/linux64/CMMPlant_mid.so" in z.namelist()
+        z.extract(inner, fmu_dir / "x")
         assert "binaries/linux64/libCMMPlant_mid_pyload.so" in z.namelist()
-    so = fmu_dir / "x" / "binaries/linux64/CMMPlant_mid.so"
+    so = fmu_dir / "x" / inner
     needed = subprocess.run([pe, "--print-needed", so], capture_output=True, text=True).stdout
     rpath = subprocess.run([pe, "--print-rpath", so], capture_output=True, text=True).stdout
     assert "libCMMPlant_mid_pyload.so" in needed.split()

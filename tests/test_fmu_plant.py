@@ -223,25 +223,23 @@ def test_rejected_bytes_and_values_leave_the_state_unchanged(fmu_dir):
         blobs = [bytes(bad), foreign, raw[:-1], b"", state_codec.MAGIC + b"\x00" * 60]
         k = N
         for blob in blobs:
+            # the status forwarder: the failing call itself returns fmi2Error
             n0 = len(f.logs)
-            s = f.fmu.deSerializeFMUstate(blob)
-            f.fmu.setFMUstate(s)
-            assert any(st == 3 and "setFMUstate" in m for st, m in f.logs[n0:]), f.logs[n0:]
-            f.set("u", float(u[k]))
-            with pytest.raises(FMICallException) as exc:  # refused: fmi2Discard
-                f.fmu.doStep(f.t, H)
-            assert exc.value.status == 2
+            with pytest.raises(FMICallException) as exc:
+                f.fmu.setFMUstate(f.fmu.deSerializeFMUstate(blob))
+            assert exc.value.status == 3
+            assert any(st == 3 for st, m in f.logs[n0:]), f.logs[n0:]
             assert np.array_equal(_bits(f.step(float(u[k]))), _bits(ref[k]))
             k += 1
         # a value out of range, a fixed parameter after initialization
         for name, value in (("arm_extension", 1.5), ("noise_std", 0.1), ("seed", 3)):
             before = f.get(name)
             n0 = len(f.logs)
-            f.set(name, value)
+            with pytest.raises(FMICallException) as exc:
+                f.set(name, value)
+            assert exc.value.status == 3
             assert f.get(name) == before
             assert any(st == 3 and name in m for st, m in f.logs[n0:])
-            with pytest.raises(FMICallException):
-                f.fmu.doStep(f.t, H)
             assert np.array_equal(_bits(f.step(float(u[k]))), _bits(ref[k]))
             k += 1
     finally:

@@ -278,14 +278,7 @@ def test_fuzzed_state_bytes_do_not_crash_and_leave_the_state(fuzz_reports, name)
     assert all(rep["checks"]), rep["checks"]
 
 
-_PLANT_LATE = pytest.mark.xfail(strict=True, reason=(
-    "finding: CMMPlant.fmu returns fmi2OK from deSerializeFMUstate and setFMUstate for bytes "
-    "that are not its state (the error is only logged) and refuses the next doStep with "
-    "fmi2Discard; the controller FMU rejects them at deSerializeFMUstate (fmi2Error)"))
-
-
-@pytest.mark.parametrize("name", [pytest.param("CMMPlant", marks=_PLANT_LATE),
-                                  "SupervisoryAdaptiveController"])
+@pytest.mark.parametrize("name", ["CMMPlant", "SupervisoryAdaptiveController"])
 def test_fuzzed_state_bytes_rejected_with_non_ok_status(fuzz_reports, name):
     if name not in fuzz_reports:
         pytest.skip(f"{name}.fmu is not built by the registry")
