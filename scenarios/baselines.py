@@ -27,6 +27,11 @@ for each controller:
     tenths of a percent worse at mid, but the more robust of the two to a
     changed arm; both are shown, since the mid preset alone cannot choose
     between them.
+``fixed LQG (mid, defaults' delay)``
+    The slow-observer LQG tuned again with the motion delay bounded by the
+    largest motion delay of the defaults at mid (measured in this run), so
+    that both spend the same share of the motion budget: the like-for-like
+    comparison.
 ``reference shaping only``
     The controller FMU with the defaults and ``enable_control`` off: the
     defaults' reference rule (ramp shaping + eq. 15) without feedback, to
@@ -60,10 +65,15 @@ __all__ = ["CONTROLLERS", "mv_start_values", "run"]
 
 #: Controllers compared, in table order.
 CONTROLLERS: tuple[str, ...] = ("paper", "RLS + minimum variance", "fixed LQG (mid)",
-                                "fixed LQG (mid, slow observer)", "reference shaping only",
+                                "fixed LQG (mid, slow observer)",
+                                "fixed LQG (mid, defaults' delay)", "reference shaping only",
                                 "defaults")
 #: The fixed LQG rows.
-LQG_ROWS: tuple[str, ...] = ("fixed LQG (mid)", "fixed LQG (mid, slow observer)")
+LQG_ROWS: tuple[str, ...] = ("fixed LQG (mid)", "fixed LQG (mid, slow observer)",
+                             "fixed LQG (mid, defaults' delay)")
+#: LQ weights tried for the LQG matched to the defaults' motion delay.
+MATCHED_WEIGHTS: tuple[float, ...] = (0.05, 0.06, 0.07, 0.08, 0.1, 0.12, 0.15, 0.2, 0.3, 0.5,
+                                      1.0, 2.0, 5.0)
 
 
 def mv_start_values() -> dict[str, object]:
@@ -138,18 +148,34 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
     j_without: dict[str, dict[str, float]] = {}
     saturated: dict[str, dict[str, float]] = {c: {} for c in CONTROLLERS}
     rows = []
+    label = "warm" if cycles > 1 else "cold"
+    cache: dict[tuple[str, str], dict] = {}
+
+    def controlled(preset: str, ctrl: str) -> dict:
+        if (preset, ctrl) not in cache:
+            spec = FixedLQG(lqg[ctrl]) if ctrl in lqg else fmu_values[ctrl]
+            cache[(preset, ctrl)] = cosim.run_controlled(
+                dist, preset, prog.u_ref, prog.direction, h, spec, seed=seed, record=("u_c",),
+                label=f"baselines {preset:9s} {ctrl[:24]:24s}" if show_progress else None)
+        return cache[(preset, ctrl)]
+
+    # the LQG with the defaults' motion delay at the design preset
+    w_mid = cosim.run_uncontrolled(dist, "mid", prog.u_ref, h, seed)
+    r_mid = controlled("mid", "defaults")
+    m_mid = compare_runs(w_mid["y"], r_mid["y"], w_mid["velocity"], r_mid["velocity"], events, h)
+    delay_mid = float(np.nanmax([m_mid[e]["motion_delay"] for e in EVENT_NAMES]))
+    matched, _ = tune_design(one, arm_preset="mid", seed=seed,
+                             max_motion_delay=delay_mid + 1e-9,
+                             input_noise=(slow.input_noise,), control_weight=MATCHED_WEIGHTS)
+    lqg["fixed LQG (mid, defaults' delay)"] = matched
     for preset in cosim.PLANT_FMUS:
         w = cosim.run_uncontrolled(dist, preset, prog.u_ref, h, seed)
         for ctrl in CONTROLLERS:
-            spec = FixedLQG(lqg[ctrl]) if ctrl in lqg else fmu_values[ctrl]
-            r = cosim.run_controlled(dist, preset, prog.u_ref, prog.direction, h, spec,
-                                     seed=seed, record=("u_c",),
-                                     label=(f"baselines {preset:9s} {ctrl[:22]:22s}"
-                                            if show_progress else None))
+            r = controlled(preset, ctrl)
             m = compare_runs(w["y"], r["y"], w["velocity"], r["velocity"], events, h)
             metrics[ctrl][preset] = m
             saturated[ctrl][preset] = float(np.mean(np.abs(r["u"]) >= 10.0 - 1e-12))
-            rows += metric_rows(ctrl, preset, "warm", events, m)
+            rows += metric_rows(ctrl, preset, label, events, m)
         j_without[preset] = {e: metrics["defaults"][preset][e]["J_without"] for e in EVENT_NAMES}
     write_metric_csv(out / "baselines.csv", rows, first="controller")
 
@@ -206,10 +232,11 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
             where = "design preset" if p == design.arm_preset else "not its design preset"
             lines.append(f"- {'adaptive AHEAD of' if a > b else 'adaptive BEHIND'} {row} at "
                          f"{p} ({where}): defaults {_pct(a)} vs LQG {_pct(b)}")
-    ok_lqg = all(mean_j("defaults", p) > mean_j(row, p) for p in other for row in LQG_ROWS)
-    lines.append(f"- Must show (adaptive ahead of the fixed LQG at the presets it was not "
-                 f"designed for: {', '.join(other)}; both LQG designs): "
-                 f"{'MET' if ok_lqg else 'NOT MET'}")
+    for row in LQG_ROWS:
+        ok_lqg = all(mean_j("defaults", p) > mean_j(row, p) for p in other)
+        lines.append(f"- Must show (adaptive ahead of the fixed LQG at the presets it was not "
+                     f"designed for: {', '.join(other)}), against {row}: "
+                     f"{'MET' if ok_lqg else 'NOT MET'}")
     ok_mv = all(mean_j("defaults", p) > mean_j("RLS + minimum variance", p) for p in presets)
     lines.append("- Must show (adaptive ahead of RLS + minimum variance at every preset): "
                  f"{'MET' if ok_mv else 'NOT MET'} ("
@@ -226,8 +253,9 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
               f"Designed for the {design.arm_preset} preset, direction +X model, with the "
               f"exact delayed ZOH model of plant_models.linear_model; kept: relative LQ weight "
               f"{design.control_weight:g}, Kalman input-disturbance level "
-              f"{design.input_noise:g} V (slow observer: {slow.input_noise:g} V), bias random "
-              f"walk {design.bias_noise:g} V/sample "
+              f"{design.input_noise:g} V (slow observer: {slow.input_noise:g} V; with the "
+              f"defaults' motion delay at mid, {1e3 * delay_mid:.1f} ms: weight "
+              f"{matched.control_weight:g}), bias random walk {design.bias_noise:g} V/sample "
               "(grid in `lqg_tuning.csv`: best mean J at the design preset with a motion delay "
               "of at most 100 ms, Python plant model, one cycle).", "",
               f"Run time: {elapsed:.1f} s."]
