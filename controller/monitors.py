@@ -267,12 +267,14 @@ class IdentifiabilityMonitor:
         p = np.asarray(pivots, dtype=float)
         if p.ndim != 1 or p.size == 0:
             raise ValueError(f"pivots must be a non-empty 1-D array, got shape {p.shape}")
-        if not np.all(np.isfinite(p)):
+        # plain Python floats: a few elements, where numpy's per-call overhead dominates
+        vals = p.tolist()
+        if not all(map(math.isfinite, vals)):
             raise ValueError(f"pivots must be finite, got {p!r}")
         if not positive_definite:
             return False
-        pmin = float(p.min())
-        return pmin >= self._floor and pmin >= self.params.rcond_min * float(p.max())
+        pmin = min(vals)
+        return pmin >= self._floor and pmin >= self.params.rcond_min * max(vals)
 
     def update(self, pivots: Any, positive_definite: bool = True) -> bool:
         """Check this sample and update the freeze/resume decision.

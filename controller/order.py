@@ -143,6 +143,8 @@ class OrderSelector:
             vals = stats.f.ppf(params.order_confidence, 2 * d, np.where(ok, df2, 1))
             q[d - 1] = np.where(ok, vals, np.nan)
         self._q = q
+        # the same table as nested lists of Python floats (read per test in _search)
+        self._q_rows = q.tolist()
         self._buf = np.zeros((N, n))
         self._R = np.zeros(n)
         self._pos = 0
@@ -185,21 +187,42 @@ class OrderSelector:
         return bool(f > self._q[j - i - 1, self._m, j])
 
     def _search(self, k: int) -> int:
+        # the tests of _significant on plain Python floats (same IEEE operations
+        # as on numpy scalars, several times faster per test)
         n = self._n
+        m = self._m
+        R = self._R.tolist()
+        q1, q2 = self._q_rows[0][m], self._q_rows[1][m]
+
+        def sig(i: int, j: int) -> bool | None:
+            df2 = m - 2 * j
+            if df2 < 1:
+                return None
+            Ri, Rj = R[i - 1], R[j - 1]
+            num = (Ri - Rj) / (2 * (j - i))
+            if Rj <= 0.0:
+                f = math.inf if num > 0.0 else 0.0
+            else:
+                # F_ij = [(R_i - R_j) / (2(j-i))] / [R_j / (m - 2j)]   (Table 1 step 9, corrected)
+                f = num / (Rj / df2)
+            if f != f:  # nan: untestable, as in _significant
+                return None
+            return f > (q1 if j - i == 1 else q2)[j]
+
         start = k
         while True:
-            if k + 1 <= n and self._significant(k, k + 1):
+            if k + 1 <= n and sig(k, k + 1):
                 k += 1
-            elif k + 2 <= n and self._significant(k, k + 2):
+            elif k + 2 <= n and sig(k, k + 2):
                 k += 2
             else:
                 break
         if k != start:
             return k
         while True:
-            if k - 2 >= 1 and self._significant(k - 2, k) is False:
+            if k - 2 >= 1 and sig(k - 2, k) is False:
                 k -= 2
-            elif k - 1 >= 1 and self._significant(k - 1, k) is False:
+            elif k - 1 >= 1 and sig(k - 1, k) is False:
                 k -= 1
             else:
                 break
@@ -227,7 +250,9 @@ class OrderSelector:
         d = np.asarray(increments, dtype=float)
         if d.shape != (self._n,):
             raise ValueError(f"increments must have shape ({self._n},), got {d.shape}")
-        if not np.all(np.isfinite(d)):
+        # a sum is finite only if every term is (nan and inf propagate); the
+        # element-wise test runs only when the sum is not (overflow or a bad value)
+        if not math.isfinite(d.sum()) and not np.isfinite(d).all():
             raise ValueError(f"increments must be finite, got {d!r}")
         N = self._N
         pos = self._pos
