@@ -339,9 +339,12 @@ def verdicts(r: dict[str, Any], j_tol: float = 0.10, heap_tol_bytes: float = 256
 
     Memory is "flat" when from minute 2 (after the first models are built)
     to the last minute the allocated blocks grow by less than ``block_tol``,
-    the garbage-collected objects by less than ``block_tol``, the state's
-    structural size not at all, the serialized state by less than 64 bytes
-    and (with tracemalloc) the heap by less than ``heap_tol_bytes``.
+    the garbage-collected objects by less than ``block_tol``, and (with
+    tracemalloc) the heap by less than ``heap_tol_bytes``, and the state does
+    not grow: its largest structural size (and serialized size, within 64
+    bytes) over the second half of the run is at most the largest over the
+    first half.  (The state's structure varies a little in time: the
+    estimator snapshots kept while estimation is frozen come and go.)
     """
     J = r["J"]
     out: dict[str, tuple[bool, str]] = {}
@@ -358,17 +361,19 @@ def verdicts(r: dict[str, Any], j_tol: float = 0.10, heap_tol_bytes: float = 256
     if r["minutes"] >= 2:
         i0 = 1
         heap_growth = r["heap_bytes"][-1] - r["heap_bytes"][i0]
-        st_growth = int(r["state_bytes"][-1] - r["state_bytes"][i0])
-        size_growth = int(r["state_size"][-1] - r["state_size"][i0])
+        half = max(1, r["minutes"] // 2)
+        st_growth = int(r["state_bytes"][half:].max() - r["state_bytes"][:half].max())
+        size_growth = int(r["state_size"][half:].max() - r["state_size"][:half].max())
         blk = int(r["blocks"][-1] - r["blocks"][i0])
         obj = int(r["gc_objects"][-1] - r["gc_objects"][i0])
         rss_growth = (r["maxrss_kib"][-1] - r["maxrss_kib"][i0]) / 1024
-        mem_ok = ((not r["trace_memory"] or heap_growth < heap_tol_bytes) and size_growth == 0
+        mem_ok = ((not r["trace_memory"] or heap_growth < heap_tol_bytes) and size_growth <= 0
                   and st_growth < 64 and blk < block_tol and obj < block_tol)
         out["memory flat"] = (mem_ok, (
             f"minute 2 -> {r['minutes']}: allocated blocks {blk:+d}, gc objects {obj:+d} "
-            f"(tolerance {block_tol}); maxrss {rss_growth:+.2f} MiB; state {size_growth:+d} "
-            f"values, {st_growth:+d} B serialized"
+            f"(tolerance {block_tol}); maxrss {rss_growth:+.2f} MiB; largest state, second "
+            f"half minus first half: {size_growth:+d} values, {st_growth:+d} B serialized "
+            f"(range {int(r['state_size'].min())}-{int(r['state_size'].max())} values)"
             + (f"; tracemalloc heap {heap_growth / 1e3:+.1f} kB" if r["trace_memory"] else "")))
     rel = abs(J[-1] - J[0]) / J[0]
     out["J last vs first minute"] = (rel <= j_tol, (

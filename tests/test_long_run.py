@@ -31,8 +31,8 @@ def test_two_minutes_finite_pd_flat_and_steady():
     assert r["pd_failures"] == 0 and r["chol_failures"] == 0 and r["checks"] == 120
     assert r["min_eig_ratio"] >= 1.0 - 1e-9 and r["min_pivot_ratio"] >= 1.0 - 1e-9
     assert r["params"].u_min <= r["u_min"] and r["u_max"] <= r["params"].u_max
-    # the state does not grow; Python's allocator holds the same number of blocks
-    assert r["state_size"][1] == r["state_size"][0]
+    # the state does not grow; Python's allocator holds about the same number of blocks
+    assert r["state_size"][1] <= r["state_size"][0]
     assert abs(int(r["blocks"][1]) - int(r["blocks"][0])) < 1000
     J, J0 = r["J"], r["J_uncontrolled"]
     assert np.all(J < 0.5 * J0)
