@@ -22,7 +22,11 @@ The helpers at the end (:func:`controller_start_values`, :func:`open_plant`,
 
 The per-step calls go straight to the FMI functions with preallocated ctypes
 buffers: fmpy's convenience ``getReal``/``setReal`` allocate two ctypes arrays
-per call, which would dominate a 2.5 ms-sample closed loop.
+per call, which would dominate a 2.5 ms-sample closed loop.  Per sample the
+FMU closed loop makes one FMI call per port and nothing else: the command
+``u`` is read in the same ``getReal`` as the recorded Real outputs, the motion
+program is indexed as Python lists and the recordings are collected in lists
+and copied into the result arrays at the end (``benchmarks/bench_speed.py``).
 """
 from __future__ import annotations
 
@@ -68,8 +72,7 @@ class _Port:
         return self.val[:]
 
     def set(self, values: Sequence) -> None:
-        for i, v in enumerate(values):
-            self.val[i] = v
+        self.val[:] = values  # one slice assignment (len(values) == n)
         status = self.set_fn(self.comp, self.vr, self.n, self.val)
         if status > 1:
             raise CosimError(f"fmi2Set returned status {status}")
@@ -275,32 +278,50 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
     rec_u = np.empty(n)
     rec_c = {name: np.empty(n) for name in record}
     steps = progress(range(n), n, label, enabled=label is not None)
+    # plain Python numbers per sample (numpy scalars cost more to index and convert)
+    u_ref_l = u_ref.tolist()
+    dir_l = direction.tolist()
+    rows_p = []
+    rows_u = []
     if isinstance(controller, FmuInstance):
         c_real_in = controller.port(["y", "u_ref"])
         c_int_in = controller.port(["direction"])
-        c_u = controller.port(["u"])
-        groups: dict[str, list[str]] = {}
-        for name in record:
+        # u is read together with the recorded Real outputs: one getReal per sample
+        groups: dict[str, list[str]] = {"Real": ["u"]}
+        for name in dict.fromkeys(record):  # each recorded name read once
             groups.setdefault(controller._kind(name), []).append(name)
-        ports = [(names, controller.port(names)) for names in groups.values()]
-        u_prev = c_u.get()[0]
+        ports = [(kind, names, controller.port(names)) for kind, names in groups.items()]
+        real_port = ports[0][2]
+        other_ports = [(names, port) for kind, names, port in ports[1:]]
+        real_names = ports[0][1][1:]
+        rec_lists: dict[str, list] = {name: [] for name in record}
+        u_prev = real_port.get()[0]
+        p_get, p_set = p_out.get, p_in.set
+        c_set_real, c_set_int, c_get_real = c_real_in.set, c_int_in.set, real_port.get
+        c_step, p_step = controller.do_step, plant.do_step
         for k in steps:
             if on_step is not None:
                 on_step(k, plant, controller)
-            yp = p_out.get()
-            rec_p[k] = yp
-            c_real_in.set((yp[0], u_ref[k]))
-            c_int_in.set((int(direction[k]),))
-            controller.do_step(h)
-            u = c_u.get()[0]
-            for names, port in ports:
+            yp = p_get()
+            rows_p.append(yp)
+            c_set_real((yp[0], u_ref_l[k]))
+            c_set_int((dir_l[k],))
+            c_step(h)
+            vals = c_get_real()
+            u = vals[0]
+            for i, name in enumerate(real_names, start=1):
+                rec_lists[name].append(vals[i])
+            for names, port in other_ports:
                 for name, value in zip(names, port.get()):
-                    rec_c[name][k] = value
+                    rec_lists[name].append(value)
             if jacobi:
                 u, u_prev = u_prev, u
-            rec_u[k] = u
-            p_in.set((u,))
-            plant.do_step(h)
+            rows_u.append(u)
+            p_set((u,))
+            p_step(h)
+        if rows_p:
+            for name, values in rec_lists.items():
+                rec_c[name][:] = values
     else:
         step = controller.step
         u_prev = 0.0
@@ -308,16 +329,19 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
             if on_step is not None:
                 on_step(k, plant, controller)
             yp = p_out.get()
-            rec_p[k] = yp
-            o = step(yp[0], float(u_ref[k]), int(direction[k]))
+            rows_p.append(yp)
+            o = step(yp[0], u_ref_l[k], dir_l[k])
             u = float(o["u"])
             for name in record:
                 rec_c[name][k] = o[name]
             if jacobi:
                 u, u_prev = u_prev, u
-            rec_u[k] = u
+            rows_u.append(u)
             p_in.set((u,))
             plant.do_step(h)
+    if rows_p:
+        rec_p[:] = rows_p
+        rec_u[:] = rows_u
     result = {"t": np.arange(n) * h, "u_ref": u_ref, "direction": direction, "y": rec_p[:, 0],
               "velocity": rec_p[:, 1], "position": rec_p[:, 2], "u": rec_u}
     result.update(rec_c)
