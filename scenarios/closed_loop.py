@@ -76,9 +76,15 @@ def run_open_loop(plant_params: PlantParameters, program: MotionProgram) -> dict
 def run_closed_loop(plant_params: PlantParameters, controller: Any, program: MotionProgram,
                     record: tuple[str, ...] = ("u_s", "u_c", "order", "order_test", "mode",
                                                "estimating", "abrupt_change", "y_pred2",
-                                               "noise_mean", "residual", "identifiable")
-                    ) -> dict[str, np.ndarray]:
+                                               "noise_mean", "residual", "identifiable"),
+                    exchange: str = "jacobi") -> dict[str, np.ndarray]:
     """Plant in closed loop with ``controller`` (anything with ``step(y, u_ref, direction)``).
+
+    ``exchange="jacobi"`` (default) is the contract's timing: the ``u``
+    computed from ``y(t_k)`` is applied over ``[t_k + h, t_k + 2h]`` (one
+    sample of computation delay, as libcosim's fixed-step algorithm and the
+    fmpy master :func:`scenarios.cosim.closed_loop` do); ``"gauss-seidel"``
+    applies it at once, over ``[t_k, t_k + h]``.
 
     Returns
     -------
@@ -96,19 +102,27 @@ def run_closed_loop(plant_params: PlantParameters, controller: Any, program: Mot
     pos = np.empty(n)
     u = np.empty(n)
     rec = {name: np.empty(n) for name in record}
+    if exchange not in ("jacobi", "gauss-seidel"):
+        raise ValueError(f"exchange must be 'jacobi' or 'gauss-seidel', got {exchange!r}")
+    jacobi = exchange == "jacobi"
     out = plant.outputs()
     step = controller.step
+    u_prev = 0.0
     for k in range(n):
         yk, vel[k], pos[k] = out
         y[k] = yk
         o = step(yk, u_ref[k], dirs[k])
         uk = o["u"]
         u[k] = uk
+        if jacobi:
+            uk, u_prev = u_prev, uk
         for name in record:
             rec[name][k] = o[name]
         out = plant.step(uk, h)
     res = {"t": np.arange(n) * h, "u_ref": np.asarray(u_ref), "direction": np.asarray(dirs),
-           "u": u, "y": y, "velocity": vel, "position": pos}
+           "u": u, "y": y, "velocity": vel, "position": pos,
+           # the command the plant applied over [t_k, t_k + h]
+           "u_applied": np.concatenate([[0.0], u[:-1]]) if jacobi else u}
     res.update(rec)
     return res
 

@@ -223,7 +223,7 @@ def _ssp_section(dist: Path, out: Path, runs: dict, prog: MotionProgram, events:
                 exchange="jacobi",
                 label=f"table2 {preset:9s} {pset:7s} fmpy-jacobi" if show_progress else None)
             equal = (np.array_equal(lc["y"][1:], fj["y"][1:])
-                     and np.array_equal(lc["u"][1:], fj["u"][1:])
+                     and np.array_equal(lc["u"][1:], fj["u_applied"][1:])
                      and np.array_equal(lc["u_c"], fj["u_c"]))
             all_equal &= equal
             w = runs[preset]["without"]
@@ -242,9 +242,9 @@ def _ssp_section(dist: Path, out: Path, runs: dict, prog: MotionProgram, events:
              "SSP archives of controller FMU + plant FMU (`fmu_src/ssp.py`; the defaults' "
              "archives are kept in `ssp/`), run with libcosimpy `CosimExecution.from_ssp_file`, "
              "the motion program fed by an override manipulator.  libcosim's fixed-step "
-             "algorithm steps both FMUs with the outputs of the previous step, so the command "
-             "reaches the plant one sample later than in the fmpy master above (the order of "
-             "the Python harness); the fmpy master run with the same (Jacobi) order is the "
+             "algorithm steps both FMUs with the outputs of the previous step (one sample of "
+             "computation delay: the contract's timing, which the fmpy master above and the "
+             "Python harness use too); the fmpy master run with that (Jacobi) order is the "
              "reference of the comparison.", ""]
     lines += cosim.md_table(["preset", "parameters"] + [f"libcosim {e}" for e in EVENT_NAMES]
                             + ["libcosim mean", "fmpy (same order) mean",

@@ -116,6 +116,7 @@ def test_fmu_cosimulation_equals_python_closed_loop(short_run):
         n = len(prog.u_ref)
         y, u = np.empty(n), np.empty(n)
         last = held = 0.0
+        prev = 0.0  # the contract's exchange: the plant applies the previous command
         for k in range(n):
             if f.kind == "arm" and k == k0:
                 plant.set_arm_extension(f.value)
@@ -131,7 +132,8 @@ def test_fmu_cosimulation_equals_python_closed_loop(short_run):
             u[k] = sac.step(fed, float(prog.u_ref[k]), int(prog.direction[k]))["u"]
             ua = min(max(u[k], -f.value), f.value) if (
                 f.kind == "saturation" and k0 <= k < k1) else u[k]
-            out = plant.step(ua, h)
+            applied, prev = prev, ua
+            out = plant.step(applied, h)
         assert np.array_equal(ts[f"y_{_key(name)}_V"], y), name
         assert np.array_equal(ts[f"u_controller_{_key(name)}_V"], u), name
 

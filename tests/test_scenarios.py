@@ -121,10 +121,10 @@ def test_table2_ssp_under_libcosim_equals_fmpy(table2_out):
     assert a.sum() == 4 and b.sum() == 4
     assert np.array_equal(lc["J_with"][a], lc["J_with"][b])
     assert "YES, bit for bit" in (table2_out / "summary.md").read_text()
-    # one more sample of delay than the Gauss-Seidel master: a different closed loop
+    # the headline table uses the contract's (libcosim's) exchange order too
     tab = _read_csv(table2_out / "table2.csv")
-    gs = (tab["preset"] == "mid") & (tab["parameter_set"] == "default")
-    assert not np.array_equal(tab["J_with"][gs], lc["J_with"][a])
+    head = (tab["preset"] == "mid") & (tab["parameter_set"] == "default")
+    assert np.array_equal(tab["J_with"][head], lc["J_with"][a])
 
 
 def test_table2_uncontrolled_fmu_equals_python_plant(table2_out):
