@@ -4,11 +4,12 @@ It co-simulates the FMUs of ``dist/`` through the FMI 2.0 API (fmpy's
 :class:`fmpy.fmi2.FMU2Slave`): at each communication point ``t_k`` the master
 reads the plant's ``y(t_k)``, sets the controller's inputs ``y``, ``u_ref``,
 ``direction``, calls ``doStep(t_k, h)`` on the controller and reads its
-``u``.  With the default exchange (``"gauss-seidel"``, the order of the Python
-harness :mod:`scenarios.closed_loop`) that ``u`` is applied to the plant over
-``[t_k, t_k + h]``; with ``"jacobi"`` (libcosim's fixed-step algorithm: every
-FMU steps with the outputs of the previous step) the plant applies it over
-the following interval, one sample later.  :func:`libcosim_closed_loop` runs
+``u``.  With the default exchange (``"jacobi"``: the contract's timing, and
+libcosim's fixed-step algorithm, every FMU steps with the outputs of the
+previous step; the Python harness :mod:`scenarios.closed_loop` does the
+same) the plant applies that ``u`` over the following interval
+``[t_k + h, t_k + 2h]``: one sample of computation delay. ``"gauss-seidel"``
+applies it at once, over ``[t_k, t_k + h]`` (no computation delay).  :func:`libcosim_closed_loop` runs
 an SSP archive of the same closed loop under libcosim.
 
 Besides FMUs, :func:`closed_loop` accepts a Python controller object with
@@ -225,7 +226,7 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
                 direction: np.ndarray, h: float, record: Sequence[str] = ("u_s", "u_c"),
                 label: str | None = None,
                 on_step: Callable[[int, FmuInstance, object], None] | None = None,
-                exchange: str = "gauss-seidel") -> dict:
+                exchange: str = "jacobi") -> dict:
     """Co-simulate a controller and a plant FMU over a motion program.
 
     Parameters
@@ -284,6 +285,7 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
     dir_l = direction.tolist()
     rows_p = []
     rows_u = []
+    rows_ua = []
     if isinstance(controller, FmuInstance):
         c_real_in = controller.port(["y", "u_ref"])
         c_int_in = controller.port(["direction"])
@@ -321,9 +323,10 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
             for names, port in other_ports:
                 for name, value in zip(names, port.get()):
                     rec_lists[name].append(value)
+            rows_u.append(u)
             if jacobi:
                 u, u_prev = u_prev, u
-            rows_u.append(u)
+            rows_ua.append(u)
             p_set((u,))
             p_step(h)
         if rows_p:
@@ -341,16 +344,19 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
             u = float(o["u"])
             for name in record:
                 rec_c[name][k] = o[name]
+            rows_u.append(u)
             if jacobi:
                 u, u_prev = u_prev, u
-            rows_u.append(u)
+            rows_ua.append(u)
             p_in.set((u,))
             plant.do_step(h)
     if rows_p:
         rec_p[:] = rows_p
         rec_u[:] = rows_u
     result = {"t": np.arange(n) * h, "u_ref": u_ref, "direction": direction, "y": rec_p[:, 0],
-              "velocity": rec_p[:, 1], "position": rec_p[:, 2], "u": rec_u}
+              "velocity": rec_p[:, 1], "position": rec_p[:, 2], "u": rec_u,
+              # the command the plant applied over [t_k, t_k + h]
+              "u_applied": np.asarray(rows_ua, dtype=float)}
     result.update(rec_c)
     return result
 
@@ -462,7 +468,7 @@ def run_controlled(dist: Path, preset: str, u_ref: np.ndarray, direction: np.nda
                    record: Sequence[str] = ("u_s", "u_c", "mode"), label: str | None = None,
                    on_step: Callable[[int, FmuInstance, object], None] | None = None,
                    plant_parameters: Mapping[str, object] | None = None,
-                   exchange: str = "gauss-seidel") -> dict:
+                   exchange: str = "jacobi") -> dict:
     """Plant FMU of ``preset`` in closed loop.
 
     Parameters
