@@ -2,7 +2,9 @@
 
 The Python controller (:class:`controller.SupervisoryAdaptiveController`,
 default parameters) runs in closed loop with the Python plant
-(:class:`plant_models.CMMPlant`, extended arm) over a motion program of
+(:class:`plant_models.CMMPlant`, extended arm), with the contract's exchange
+(the ``u`` computed from ``y(t_k)`` is applied over the next interval, as in
+:func:`scenarios.cosim.closed_loop`), over a motion program of
 +X / -X moves repeated without end (6 s per cycle, 10 cycles per simulated
 minute, so every minute sees exactly the same motion).  An uncontrolled plant
 with the same seed (``u = u_ref``) runs alongside as the reference.
@@ -189,6 +191,7 @@ def long_run(minutes: int = 60, seed: int = 0, arm_extension: float = 1.0,
     t_start = time.perf_counter()
     out = plant.outputs()
     out0 = ref.outputs()
+    u_prev = 0.0
     for m in range(minutes):
         jm = 0.0
         jm0 = 0.0
@@ -215,7 +218,10 @@ def long_run(minutes: int = 60, seed: int = 0, arm_extension: float = 1.0,
                 chol_fail += not chol
                 min_eig = min(min_eig, eig)
                 min_piv = min(min_piv, piv)
-            out = plant.step(u, h)
+            # the contract's exchange: u computed from y(t_k) is applied over the
+            # next interval (one sample of computation delay, as the FMU master)
+            applied, u_prev = u_prev, u
+            out = plant.step(applied, h)
             out0 = ref.step(u_ref[k], h)
         J[m] = jm
         J0[m] = jm0
