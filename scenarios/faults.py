@@ -50,7 +50,8 @@ holds when the last window before the 2 s mark is out of the band).
 
 Written under ``results/faults/``: ``timeseries.csv`` (t, u_ref, direction
 and, per run, plant y, the y fed to the controller, the controller's u, the
-applied u, mode), ``events.csv`` (J of every event of every run, the
+command sent to the plant after the actuator fault (``u_applied_*``: applied
+over the next interval, the contract's exchange), mode), ``events.csv`` (J of every event of every run, the
 reference and their ratio), ``faults.png`` (y and u around each fault) and
 ``summary.md`` (the table).
 """
@@ -267,7 +268,8 @@ def recovery(j_fault: dict[str, float], j_ref: dict[str, float], events: dict[st
         ``first_in_band`` (event name or None), ``events_after`` (number of
         event windows starting at or after the fault end), ``worst_after``
         (largest ``|J/J_ref - 1|`` over windows starting at least
-        ``RECOVERY_TIME`` after the end), ``n_after_deadline``, ``worst_during``
+        ``RECOVERY_TIME`` after the end), ``max_after`` (largest ``J/J_ref``
+        over those windows), ``n_after_deadline``, ``worst_during``
         (largest ratio ``J/J_ref`` of windows that overlap the fault or start
         before the deadline), ``ratios`` (per event).
     """
@@ -287,6 +289,7 @@ def recovery(j_fault: dict[str, float], j_ref: dict[str, float], events: dict[st
               and events[n] < deadline]
     return {"recovery_time": rec, "first_in_band": first, "events_after": len(after),
             "worst_after": max((abs(ratios[n] - 1.0) for n in late), default=math.nan),
+            "max_after": max((ratios[n] for n in late), default=math.nan),
             "n_after_deadline": len(late),
             "worst_during": max((ratios[n] for n in during), default=math.nan),
             "ratios": ratios}
@@ -397,7 +400,9 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
             "never" if math.isinf(rt) else f"{rt:.2f}",
             rec["first_in_band"] or "-",
             f"{100 * rec['worst_after']:.1f}% ({rec['n_after_deadline']} events)",
-            "PASS" if passed else "**FAIL**"])
+            f"{rec['max_after']:.3f}",
+            "PASS" if passed else "**FAIL**",
+            "yes" if within and rec["max_after"] <= 1.0 + TOLERANCE else "no"])
     for a, r in refs.items():
         for name, j in j_refs[a].items():
             for key, val in (("run", f"reference arm {a:g}"), ("event", name),
@@ -459,13 +464,19 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         f"from which on every J is within {100 * TOLERANCE:.0f}% of the reference. The "
         f"criterion: every event window starting {RECOVERY_TIME:g} s or more after the "
         f"fault's end has J within {100 * TOLERANCE:.0f}% of the reference, and u within its limits "
-        f"(u in [u_min, u_max] and abs(u_c) <= correction_limit = {c_limit:g} V).", "",
+        f"(u in [u_min, u_max] and abs(u_c) <= correction_limit = {c_limit:g} V). "
+        "The last column reads the criterion one-sided (a J lower than the fault-free "
+        "run's is not a failure to recover).", "",
+        "Exchange: the contract's (the `u` computed from `y(t_k)` is applied over the next "
+        "interval, `scenarios.cosim.closed_loop` default).", "",
     ]
     lines += cosim.md_table(
         ["fault", "injected", "fault end (s)", "controller u range (V)", "max abs(u_c) (V)",
          "u, u_c within limits",
          "worst J/J_ref (fault to end + 2 s)", "recovery time (s)", "back in band from",
-         f"worst abs(J/J_ref - 1) from end + {RECOVERY_TIME:g} s", "result"], rows)
+         f"worst abs(J/J_ref - 1) from end + {RECOVERY_TIME:g} s",
+         f"max J/J_ref from end + {RECOVERY_TIME:g} s", "result (within 20%)",
+         "J <= 1.2 J_ref from end + 2 s (one-sided)"], rows)
     lines += ["", "## J per event after each fault (ratio to the reference)", ""]
     names = sorted(prog.events, key=lambda n: prog.events[n])
     hdr = ["event", "t (s)"] + [f.name for f in faults]

@@ -188,15 +188,17 @@ def test_u_within_limits_for_every_fault(short_run):
 
 _STUCK = pytest.mark.xfail(strict=True, reason=(
     "controller finding (issue 8): the identifier keeps estimating on the frozen y (estimating "
-    "stays True, no supervision sees a constant measurement); after the release u_c sits at "
-    "correction_limit and J of the next stop is ~56x the fault-free run (full scenario), "
-    "back within 20% only after ~9 s; see results/faults/summary.md"))
+    "stays True, no supervision sees a constant measurement); u_c reaches correction_limit, "
+    "J of the next events is ~7.5x the fault-free run and bursts up to ~7x recur 12 s later "
+    "(full scenario: back within 20% only ~15 s after the release); see "
+    "results/faults/summary.md"))
 _BIAS = pytest.mark.xfail(strict=True, reason=(
-    "controller finding (issue 8): after a bias step of >= 0.01 V in the measurement the "
-    "adapted models differ lastingly from the fault-free run, with bursts of u_c at "
-    "correction_limit and J up to ~100x the fault-free run 15 s later (full scenario; "
-    "noise_mean, a cumulative mean by default, is still 0.018 V short of the new level "
-    "23 s after a 0.05 V step); see results/faults/summary.md"))
+    "controller finding (issue 8): after a step in the measurement's bias the adapted models "
+    "differ lastingly from the fault-free run: bursts of u_c at correction_limit, J up to "
+    "~410x the fault-free run 12 s after a 0.05 V step, and even 0.002 V (= noise_std) gives "
+    "a 1.6x event 15 s later (full scenario; noise_mean, a cumulative mean by default, is "
+    "still ~0.025 V short of the new level 12 s after a 0.05 V step); see "
+    "results/faults/summary.md"))
 
 
 @pytest.mark.parametrize("name", [
