@@ -11,7 +11,19 @@ connections of the contract's co-simulation exchange::
 left unconnected: a host sets them (libcosim: an override manipulator), or
 they keep their start values 0 (the machine at rest). Optional parameter
 values of either component are written as SSD ``ParameterBindings``
-(read by libcosim; fmpy's ``simulate_ssp`` ignores them).
+(read by libcosim; fmpy's ``simulate_ssp`` ignores them: pass it
+:func:`fmpy_parameter_set` of the archive).
+
+For fmpy's ``simulate_ssp`` (FMPy 0.3.x) write the archive with
+``motion_inputs=True``: the motion program then enters through system-level
+input connectors ``u_ref`` and ``direction`` connected to the controller.
+fmpy cannot leave an input open: ``fmpy.ssp.ssd.get_connections`` does not
+check that a connection was found for an input connector and reuses the
+start connector of the previous input (``start_p`` is left over from the
+last loop iteration), so open ``controller.u_ref`` and
+``controller.direction`` would silently be wired to ``plant.y``.
+``controller_outputs`` / ``plant_outputs`` add unconnected output
+connectors, which ``simulate_ssp`` records.
 
 Used by the tests (libcosim ``from_ssp_file``, the ``ecos`` command line) and
 by ``sac-fmu ssp`` (e.g. ``scenarios/table2.ssp`` beside the built FMUs).
@@ -20,7 +32,7 @@ from __future__ import annotations
 
 import zipfile
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
 _NS = {
@@ -57,9 +69,16 @@ def _bindings(comp: Element, values: Mapping[str, Any]) -> None:
             SubElement(p, "ssv:Real", {"value": repr(float(value))})
 
 
+#: Controller inputs that carry the motion program (SSD connector types).
+MOTION_INPUTS = (("u_ref", "Real"), ("direction", "Integer"))
+
+
 def system_structure(controller_fmu: str, plant_fmu: str, stop_time: float = 2.0,
                      controller_parameters: Optional[Mapping[str, Any]] = None,
-                     plant_parameters: Optional[Mapping[str, Any]] = None) -> bytes:
+                     plant_parameters: Optional[Mapping[str, Any]] = None,
+                     motion_inputs: bool = False,
+                     controller_outputs: Optional[Mapping[str, str]] = None,
+                     plant_outputs: Optional[Mapping[str, str]] = None) -> bytes:
     """Text of ``SystemStructure.ssd`` for the closed loop.
 
     Parameters
@@ -70,6 +89,12 @@ def system_structure(controller_fmu: str, plant_fmu: str, stop_time: float = 2.0
         Default experiment stop time (s).
     controller_parameters, plant_parameters : mapping, optional
         Parameter values written as ParameterBindings.
+    motion_inputs : bool
+        Add system input connectors ``u_ref`` (Real) and ``direction``
+        (Integer) connected to the controller's inputs of the same names.
+    controller_outputs, plant_outputs : mapping of str to str, optional
+        Further (unconnected) output connectors: variable name -> SSC type
+        (``"Real"``, ``"Integer"``, ``"Boolean"``).
 
     Returns
     -------
@@ -79,6 +104,10 @@ def system_structure(controller_fmu: str, plant_fmu: str, stop_time: float = 2.0
     root = Element("ssd:SystemStructureDescription",
                    {**_NS, "version": "1.0", "name": "sac_closed_loop"})
     system = SubElement(root, "ssd:System", {"name": "closed_loop"})
+    if motion_inputs:
+        cons = SubElement(system, "ssd:Connectors")
+        for name, typ in MOTION_INPUTS:
+            _connector(cons, name, "input", typ)
     elements = SubElement(system, "ssd:Elements")
     ctl = SubElement(elements, "ssd:Component", {
         "name": CONTROLLER, "type": "application/x-fmu-sharedlibrary",
@@ -88,6 +117,8 @@ def system_structure(controller_fmu: str, plant_fmu: str, stop_time: float = 2.0
     _connector(cons, "u_ref", "input", "Real")
     _connector(cons, "direction", "input", "Integer")
     _connector(cons, "u", "output", "Real")
+    for name, typ in (controller_outputs or {}).items():
+        _connector(cons, name, "output", typ)
     _bindings(ctl, dict(controller_parameters or {}))
     plant = SubElement(elements, "ssd:Component", {
         "name": PLANT, "type": "application/x-fmu-sharedlibrary",
@@ -95,22 +126,48 @@ def system_structure(controller_fmu: str, plant_fmu: str, stop_time: float = 2.0
     cons = SubElement(plant, "ssd:Connectors")
     _connector(cons, "u", "input", "Real")
     _connector(cons, "y", "output", "Real")
+    for name, typ in (plant_outputs or {}).items():
+        _connector(cons, name, "output", typ)
     _bindings(plant, dict(plant_parameters or {}))
     conns = SubElement(system, "ssd:Connections")
     SubElement(conns, "ssd:Connection", {"startElement": PLANT, "startConnector": "y",
                                          "endElement": CONTROLLER, "endConnector": "y"})
     SubElement(conns, "ssd:Connection", {"startElement": CONTROLLER, "startConnector": "u",
                                          "endElement": PLANT, "endConnector": "u"})
+    if motion_inputs:
+        for name, _ in MOTION_INPUTS:
+            # no startElement: the system's own connector
+            SubElement(conns, "ssd:Connection", {"startConnector": name,
+                                                 "endElement": CONTROLLER, "endConnector": name})
     SubElement(root, "ssd:DefaultExperiment",
                {"startTime": "0.0", "stopTime": repr(float(stop_time))})
     indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="utf-8")
 
 
+def _output_types(fmu: Path, names: Sequence[str]) -> dict[str, str]:
+    """SSC type of each named output of ``fmu``."""
+    if not names:
+        return {}
+    from fmpy import read_model_description
+
+    variables = {v.name: v for v in read_model_description(str(fmu)).modelVariables}
+    types = {}
+    for name in names:
+        v = variables.get(name)
+        if v is None or v.causality != "output":
+            raise KeyError(f"{fmu.name} has no output {name!r}")
+        types[name] = "Integer" if v.type == "Enumeration" else v.type
+    return types
+
+
 def write_closed_loop_ssp(out: Path, controller_fmu: Path, plant_fmu: Path,
                           stop_time: float = 2.0,
                           controller_parameters: Optional[Mapping[str, Any]] = None,
-                          plant_parameters: Optional[Mapping[str, Any]] = None) -> Path:
+                          plant_parameters: Optional[Mapping[str, Any]] = None,
+                          motion_inputs: bool = False,
+                          controller_outputs: Sequence[str] = (),
+                          plant_outputs: Sequence[str] = ()) -> Path:
     """Write the closed-loop SSP archive.
 
     Parameters
@@ -123,20 +180,41 @@ def write_closed_loop_ssp(out: Path, controller_fmu: Path, plant_fmu: Path,
         Default experiment stop time (s).
     controller_parameters, plant_parameters : mapping, optional
         Parameter values (SSD ParameterBindings).
+    motion_inputs : bool
+        System input connectors ``u_ref`` and ``direction`` wired to the
+        controller (needed by fmpy's ``simulate_ssp``, see the module
+        docstring); default ``False``: the controller's inputs are left open
+        (libcosim).
+    controller_outputs, plant_outputs : sequence of str
+        Further output variables of either FMU declared as (unconnected)
+        connectors, e.g. ``("u_c", "mode")``; their types are read from the
+        FMU's model description.
 
     Returns
     -------
     pathlib.Path
         ``out``.
+
+    Raises
+    ------
+    FileNotFoundError
+        An FMU does not exist.
+    KeyError
+        A name in ``controller_outputs`` / ``plant_outputs`` is not an output
+        of that FMU.
     """
     out = Path(out)
     controller_fmu, plant_fmu = Path(controller_fmu), Path(plant_fmu)
     for f in (controller_fmu, plant_fmu):
         if not f.is_file():
             raise FileNotFoundError(f"FMU {f} not found (run sac-fmu build first)")
+    extra = [_output_types(controller_fmu, controller_outputs),
+             _output_types(plant_fmu, plant_outputs)]
     out.parent.mkdir(parents=True, exist_ok=True)
     ssd = system_structure(controller_fmu.name, plant_fmu.name, stop_time,
-                           controller_parameters, plant_parameters)
+                           controller_parameters, plant_parameters,
+                           motion_inputs=motion_inputs, controller_outputs=extra[0],
+                           plant_outputs=extra[1])
     tmp = out.with_suffix(".ssp.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", ssd)
@@ -144,3 +222,40 @@ def write_closed_loop_ssp(out: Path, controller_fmu: Path, plant_fmu: Path,
         z.write(plant_fmu, f"resources/{plant_fmu.name}")
     tmp.replace(out)
     return out
+
+
+def fmpy_parameter_set(ssp: Path) -> Any:
+    """The archive's own ParameterBindings as a parameter set for fmpy.
+
+    fmpy's ``simulate_ssp(..., parameter_set=...)`` ignores the components'
+    ParameterBindings and applies one ``fmpy.ssp.ssd.ParameterSet`` whose
+    parameter names carry the component name (``controller.forgetting``).
+    Its ``set_value`` sets a Boolean as ``value != 0.0``, so the SSV text
+    ``"false"`` would become ``True``: values are converted here to Python
+    ``float``, ``int`` and ``bool``.
+
+    Parameters
+    ----------
+    ssp : pathlib.Path
+        An archive of :func:`write_closed_loop_ssp`.
+
+    Returns
+    -------
+    fmpy.ssp.ssd.ParameterSet
+        Parameters ``<component>.<name>`` with typed values.
+    """
+    from fmpy.ssp.ssd import Parameter, ParameterSet, find_components, read_ssd
+
+    convert = {"Real": float, "Integer": int,
+               "Boolean": lambda text: text.strip().lower() in ("true", "1")}
+    pset = ParameterSet(name="parameters")
+    for comp in find_components(read_ssd(str(ssp)).system):
+        for binding in comp.parameterBindings:
+            for values in binding.parameterValues:
+                for p in values.parameters:
+                    if p.type not in convert:
+                        raise ValueError(f"parameter {comp.name}.{p.name} has type {p.type}, "
+                                         f"expected one of {sorted(convert)}")
+                    pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type,
+                                                     value=convert[p.type](p.value)))
+    return pset
