@@ -22,8 +22,10 @@ check that a connection was found for an input connector and reuses the
 start connector of the previous input (``start_p`` is left over from the
 last loop iteration), so open ``controller.u_ref`` and
 ``controller.direction`` would silently be wired to ``plant.y``.
+libcosim (libcosimpy 0.0.6 ``from_ssp_file``) does not load such an archive
+("Unable to create execution from path"): write one archive per host.
 ``controller_outputs`` / ``plant_outputs`` add unconnected output
-connectors, which ``simulate_ssp`` records.
+connectors, which ``simulate_ssp`` records (libcosim loads those).
 
 Used by the tests (libcosim ``from_ssp_file``, the ``ecos`` command line) and
 by ``sac-fmu ssp`` (e.g. ``scenarios/table2.ssp`` beside the built FMUs).
@@ -183,8 +185,8 @@ def write_closed_loop_ssp(out: Path, controller_fmu: Path, plant_fmu: Path,
     motion_inputs : bool
         System input connectors ``u_ref`` and ``direction`` wired to the
         controller (needed by fmpy's ``simulate_ssp``, see the module
-        docstring); default ``False``: the controller's inputs are left open
-        (libcosim).
+        docstring; libcosim does not load it); default ``False``: the
+        controller's inputs are left open (libcosim).
     controller_outputs, plant_outputs : sequence of str
         Further output variables of either FMU declared as (unconnected)
         connectors, e.g. ``("u_c", "mode")``; their types are read from the
