@@ -12,7 +12,9 @@ A serialized FMU state is::
 The payload is a canonical JSON document (sorted keys, no spaces, ASCII) of a
 tagged tree, so the same state always gives the same bytes:
 
-- ``float``: ``{"t": "f", "v": float.hex()}`` (bit exact, also inf/nan)
+- ``float``: ``{"t": "f", "v": float.hex()}`` (bit exact, also inf); a NaN as
+  ``{"t": "F", "v": <16 hex digits of its IEEE 754 bits>}`` (``float.hex``
+  writes every NaN as ``nan``, losing its sign and payload)
 - ``int`` (any size): ``{"t": "i", "v": "<decimal digits>"}``
 - ``bool``, ``None``, ``str``: ``{"t": "b" | "n" | "s", ...}``
 - ``numpy.ndarray``: dtype string + shape + base64 of the C-ordered raw bytes
@@ -27,6 +29,8 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import math
+import re
 import struct
 from typing import Any
 
@@ -39,6 +43,9 @@ FORMAT_VERSION = 1
 _DIGEST = 32
 #: Largest accepted array (elements), against absurd sizes in foreign bytes.
 _MAX_ELEMENTS = 1 << 28
+_INT_RE = re.compile(r"-?[0-9]+")  # ASCII digits only (str.isdigit accepts '\u00b2')
+_BITS_RE = re.compile(r"[0-9a-f]{16}")  # IEEE 754 binary64, big-endian
+_DTYPE_RE = re.compile(r"[<>|=][biufc][0-9]{1,2}")  # numpy dtype.str, e.g. '<f8', '|b1'
 
 
 class StateCodecError(ValueError):
@@ -60,6 +67,9 @@ def _enc(obj: Any, path: str) -> Any:
     if isinstance(obj, int):
         return {"t": "i", "v": str(int(obj))}
     if isinstance(obj, float):
+        if math.isnan(obj):
+            # float.hex() writes every NaN as 'nan': keep sign and payload as raw bits
+            return {"t": "F", "v": struct.pack(">d", obj).hex()}
         return {"t": "f", "v": float(obj).hex()}
     if isinstance(obj, str):
         return {"t": "s", "v": obj}
@@ -89,9 +99,13 @@ def _enc(obj: Any, path: str) -> Any:
 def _dtype(text: Any, path: str) -> np.dtype:
     if not isinstance(text, str):
         raise StateCodecError(f"state entry {path}: dtype must be a string, got {text!r}")
+    # only what the encoder writes (numpy's dtype.str of a plain numeric or boolean
+    # dtype): np.dtype() itself parses other text with ast and can raise anything
+    if not _DTYPE_RE.fullmatch(text):
+        raise StateCodecError(f"state entry {path}: invalid dtype {text!r:.40}")
     try:
         dt = np.dtype(text)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise StateCodecError(f"state entry {path}: invalid dtype {text!r}") from exc
     if dt.hasobject or dt.fields is not None or dt.kind not in "biufc":
         raise StateCodecError(f"state entry {path}: dtype {text!r} is not allowed")
@@ -119,14 +133,21 @@ def _dec(node: Any, path: str) -> Any:
             raise StateCodecError(f"state entry {path}: expected a boolean, got {val!r:.40}")
         return val
     if tag == "i":
-        if not isinstance(val, str) or not val.lstrip("-").isdigit():
+        if not isinstance(val, str) or not _INT_RE.fullmatch(val):
             raise StateCodecError(f"state entry {path}: expected decimal digits, got {val!r:.40}")
-        return int(val)
+        try:
+            return int(val)
+        except ValueError as exc:  # more digits than sys.get_int_max_str_digits()
+            raise StateCodecError(f"state entry {path}: integer too long") from exc
     if tag == "f":
         try:
             return float.fromhex(val)
         except (TypeError, ValueError) as exc:
             raise StateCodecError(f"state entry {path}: invalid float {val!r:.40}") from exc
+    if tag == "F":
+        if not isinstance(val, str) or not _BITS_RE.fullmatch(val):
+            raise StateCodecError(f"state entry {path}: expected 16 hex digits, got {val!r:.40}")
+        return struct.unpack(">d", bytes.fromhex(val))[0]
     if tag == "s":
         if not isinstance(val, str):
             raise StateCodecError(f"state entry {path}: expected a string")
@@ -142,9 +163,10 @@ def _dec(node: Any, path: str) -> Any:
         dt = _dtype(node.get("d"), path)
         shape = node.get("s")
         if not isinstance(shape, list) or not all(
-                isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+                isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= _MAX_ELEMENTS
+                for n in shape) or len(shape) > 32:
             raise StateCodecError(f"state entry {path}: invalid shape {shape!r:.60}")
-        count = int(np.prod(shape, dtype=np.int64)) if shape else 1
+        count = math.prod(shape)  # Python ints: no int64 overflow or wrap-around
         if count > _MAX_ELEMENTS:
             raise StateCodecError(f"state entry {path}: array of {count} elements is too large")
         raw = _b64(val, path)
@@ -273,9 +295,12 @@ def decode_state(data: bytes, model_identifier: str, fingerprint: str) -> dict:
             f"FMU state payload is {len(body) - pos} bytes, header says {n}")
     try:
         tree = json.loads(body[pos:].decode("ascii"))
-    except (UnicodeDecodeError, ValueError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise StateCodecError("FMU state payload is not valid JSON") from exc
-    state = _dec(tree, "state")
+    try:
+        state = _dec(tree, "state")
+    except RecursionError as exc:
+        raise StateCodecError("FMU state payload is nested too deeply") from exc
     if not isinstance(state, dict):
         raise StateCodecError("FMU state payload is not a dict")
     return state

@@ -227,10 +227,6 @@ def test_codec_round_trip_is_bit_exact_and_byte_deterministic(state):
             assert v.flags.writeable
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "state_codec encodes Python floats with float.hex(), which writes every NaN as 'nan': "
-    "the sign and payload of a non-canonical NaN are lost (0xfff8000000000000 -> "
-    "0x7ff8000000000000); arrays and numpy scalars keep them (raw bytes)"))
 @pytest.mark.parametrize("bits", [0xFFF8000000000000, 0x7FF0000000000001, 0x7FF4000000000000])
 def test_codec_keeps_python_float_nan_sign_and_payload(bits):
     x = _nan_bits(bits)
@@ -346,11 +342,6 @@ def _payload(node) -> bytes:
     return json.dumps({"t": "d", "v": {"x": node}}).encode("ascii")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a re-signed (valid SHA-256) payload reaches _dec, where malformed nodes escape as other "
-    "exceptions (ESCAPING_NODES: int('--5'), int('\\u00b2'), 5000 digits -> ValueError; "
-    "shape [0, 2**70] -> OverflowError from np.prod; shape [2**32, 2**32] -> ValueError from "
-    "reshape, the int64 product wraps to 0; 3000 nested lists -> RecursionError)"))
 @_settings(300)
 @given(payload_trees)
 @example(ESCAPING_NODES["double-minus"])
@@ -362,9 +353,6 @@ def test_resigned_payloads_raise_only_state_codec_error(tree):
     assert state is None or isinstance(state, dict)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "StateCodecError expected; the codec lets ValueError/OverflowError/RecursionError escape "
-    "for these re-signed payloads (see test_resigned_payloads_raise_only_state_codec_error)"))
 @pytest.mark.parametrize("name", [*ESCAPING_NODES, "deep"])
 def test_minimal_resigned_payloads_escaping_the_codec(name):
     blob = _signed(_payload("deep" if name == "deep" else ESCAPING_NODES[name]))
