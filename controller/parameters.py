@@ -104,6 +104,20 @@ Presets
     * ``correction_limit = 0.5`` V with ``correction_run = 20``: divergence
       guard (a correction held at its bound for 50 ms sends the controller to
       the transient mode).
+    * ``stuck_samples = 5``: stuck-measurement monitor (see
+      :mod:`controller.sac`).  The plant's sensor noise (0.002 V std, float)
+      never repeats a value exactly, so in fault-free runs the monitor never
+      fires and every fault-free figure is bit-identical with it off
+      (``benchmarks/experiments_table2.py`` defaults, all three arms, seed
+      0).  Fault scenario (``sac-fmu run faults``, sensor stuck 0.5 s in the
+      +X estimation window, seed 0): with it off, J of the next events is
+      7.3-7.6x the fault-free run and J is back within 20% only 14.95 s
+      after the release (max J/J_ref 6.87 from release + 2 s); with 5, the
+      fault is detected 12.5 ms after it starts, estimation is frozen for its
+      whole length, and J is within 20% from 0.95 s after the release (max
+      J/J_ref 1.10 from release + 2 s; the event hit by the fault itself
+      1.93x, shaping alone during the fault).  With a quantising converter
+      choose it above the longest run of equal codes at rest.
 ``PRESETS["paper"]``
     The paper's section 3.3 values (N_p = 4, R = 0.05, lambda = 0.99,
     N = 120, confidence 0.99, N_f = 3, n_max = 8, n_init = 2,
@@ -342,6 +356,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "consecutive samples with |u_c| at correction_limit that count as divergence"),
     _S("stability_margin", float, 0.995, 0.0, 1.0, "",
        "largest allowed closed-loop pole modulus of model + law", min_inclusive=False),
+    _S("stuck_samples", int, 5, 0, 1000000, "sample",
+       "stuck-measurement monitor: y(t) == y(t-1) exactly for this many consecutive samples "
+       "freezes estimation and the mean and gives u = u_s until y moves (0 = off)"),
 )
 
 SPEC_BY_NAME: dict[str, ParameterSpec] = {s.name: s for s in PARAMETER_SPECS}
@@ -408,6 +425,7 @@ class ControllerParameters:
     correction_limit: float = _default("correction_limit")
     correction_run: int = _default("correction_run")
     stability_margin: float = _default("stability_margin")
+    stuck_samples: int = _default("stuck_samples")
 
     def __post_init__(self) -> None:
         for spec in PARAMETER_SPECS:

@@ -32,6 +32,18 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
    model's gain; ``u = sat(u_s + u_c)`` in ``[u_min, u_max]``.
 7. **Supervision**:
 
+   * stuck measurement (``stuck_samples``, 0 = off): ``y(t) == y(t-1)``
+     bit-exactly for ``stuck_samples`` consecutive samples (impossible for a
+     sensor with noise) declares the measurement stuck.  Until ``y`` moves
+     again and for a hold-off of ``n_max + 3`` samples after that (the
+     history depth, so no frozen sample is left in the regressors or in the
+     Kalman rebuild): estimation frozen (estimator saved, identifier not
+     run), no change tests, the measurement mean not updated, the model in
+     use held, the Kalman filter predicting only, ``u = u_s`` and
+     ``mode = 0``.  At its end the Kalman state is rebuilt exactly from the
+     history and ``mode = 1`` resumes at once if the held model was in
+     control when the fault began (else the transient mode runs).
+     Exposed as :attr:`SupervisoryAdaptiveController.measurement_stuck`.
    * estimation runs only inside the estimation window after a move event
      (``estimation_window``; 0 = always) and while the data are identifiable
      (``supervise_identifiability``: information matrix positive definite and
@@ -128,7 +140,7 @@ OUTPUT_NAMES: tuple[str, ...] = (
 #: Outputs that are arrays of length ``n_max``.
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 
-_STATE_VERSION = "SupervisoryAdaptiveController-state-1"
+_STATE_VERSION = "SupervisoryAdaptiveController-state-2"
 #: Memory (samples) of the energies of the transient-end test.
 _TEST_MEMORY = 32.0
 #: Samples of the residual standard deviation estimate used by the CUSUM scale.
@@ -221,6 +233,12 @@ class SupervisoryAdaptiveController:
         self._residual = 0.0
         self._u_s = 0.0
         self._u_c = 0.0
+        # stuck-measurement monitor (stuck_samples)
+        self._y_raw_prev = 0.0       # y(t-1) as received (valid once _t >= 1)
+        self._same_run = 0           # consecutive samples with y(t) == y(t-1) exactly
+        self._stuck = False          # measurement declared stuck (incl. the hold-off after it)
+        self._stuck_hold = 0         # samples of hold-off left after the measurement moved
+        self._stuck_resume = False   # the model in use was in control when the fault began
 
     # ------------------------------------------------------------------ helpers
     def _estimator_state(self) -> dict[str, Any]:
@@ -334,6 +352,58 @@ class SupervisoryAdaptiveController:
             self._e2 = 0.0
             self._ey = 0.0
 
+    def _update_stuck(self, y: float) -> bool:
+        """Stuck-measurement monitor; returns True on the sample the supervision ends.
+
+        Rule: the measurement is *stuck* once ``y(t) == y(t-1)`` (bit-exact) has
+        held for ``stuck_samples`` consecutive samples (a sensor with noise
+        never repeats a value; with a quantising converter choose
+        ``stuck_samples`` above the longest run of equal codes at rest).  The
+        supervision lasts while the run goes on and then for a hold-off of
+        ``len(history)`` = ``n_max + 3`` samples after ``y`` moves again, so
+        that no frozen sample is left in the regressors or in the data from
+        which the Kalman state is rebuilt.  While it lasts: estimation frozen
+        (estimator saved as for lack of information, the identifier not run),
+        no change tests, the measurement mean not updated, the model in use
+        held, the Kalman filter predicting only, ``u = u_s`` and ``mode = 0``.
+        On its end the Kalman state is rebuilt from the history and the
+        controller returns to ``mode = 1`` at once if the model in use was in
+        control when the fault began (it is the same model), else it runs the
+        transient mode.
+        """
+        p = self.params
+        if p.stuck_samples == 0:
+            return False
+        if self._t > 0 and y == self._y_raw_prev:
+            self._same_run += 1
+        else:
+            self._same_run = 0
+        self._y_raw_prev = y
+        if self._same_run >= p.stuck_samples:
+            if not self._stuck:
+                self._stuck = True
+                self._stuck_resume = self._mode == 1 and self._model_validated
+            self._stuck_hold = self._hlen
+            return False
+        if not self._stuck:
+            return False
+        self._stuck_hold -= 1
+        if self._stuck_hold > 0:
+            return False
+        self._stuck = False
+        if self._stuck_resume and self._model_ok:
+            self._mode = 1
+        else:
+            self._enter_transient()
+            if not self.params.supervise_transient:
+                self._mode = 1
+        return True
+
+    @property
+    def measurement_stuck(self) -> bool:
+        """True while the stuck-measurement supervision is active (see ``stuck_samples``)."""
+        return bool(self._stuck)
+
     # ------------------------------------------------------------------- step
     def step(self, y: float, u_ref: float, direction: int) -> dict[str, Any]:
         """Process one sample and return the command and all outputs.
@@ -381,8 +451,13 @@ class SupervisoryAdaptiveController:
         direction = int(direction)
         self._t += 1
 
-        # 1. measurement mean (eq. 11)
-        m = self.mean.update(y)
+        # 0. stuck-measurement monitor: a real (noisy) sensor never repeats a value
+        #    exactly; stuck_samples consecutive exact repeats declare it stuck
+        released = self._update_stuck(y)
+        stuck = self._stuck
+
+        # 1. measurement mean (eq. 11); a stuck measurement is kept out of it
+        m = self.mean.value if stuck else self.mean.update(y)
         if p.supervise_mean:
             self._noise_mean = m
             yc = y - m
@@ -451,7 +526,11 @@ class SupervisoryAdaptiveController:
 
         # 4a. estimation on/off: window after move events, identifiability
         in_window = p.estimation_window == 0 or self._since_event < p.estimation_window
-        if not in_window:
+        if stuck:
+            # a stuck measurement carries no information: estimation frozen, the
+            # identifier not run (its regressors are rebuilt on resume)
+            ident_ok = False
+        elif not in_window:
             # outside the estimation window nothing is estimated: the identifier
             # and the identifiability check wait (regressors rebuilt on resume)
             ident_ok = False
@@ -521,14 +600,20 @@ class SupervisoryAdaptiveController:
             # paper 3.2: P(s) = P_s * I on an abrupt change
             self.kf.reset_covariance(p.kalman_reset)
 
-        # 5. state estimate x(t|t)
-        self.kf.update(yc)
+        # 5. state estimate x(t|t); while stuck the filter only predicts (x(t|t-1)),
+        #    on the release it is rebuilt exactly from the (clean) history
+        if released and self.kf.has_model:
+            nk = self.kf.n
+            self.kf.rebuild_from_history(self._yh[-nk:], self._uh[-(nk - 1):] if nk > 1 else [0.0])
+        elif not stuck:
+            self.kf.update(yc)
         x = self.kf.x
 
         # 6. predictive law
         law = self._law
         u_c = 0.0
-        if p.enable_control and law is not None and (self._mode == 1 or not p.supervise_transient):
+        if (p.enable_control and law is not None and not stuck
+                and (self._mode == 1 or not p.supervise_transient)):
             u_c = law.control(x, u_s)
             lim = p.correction_limit
             if abs(u_c) >= lim:
@@ -554,8 +639,10 @@ class SupervisoryAdaptiveController:
         self._e2 += g * (e2 * e2 - self._e2)
         self._ey += g * (yc * yc - self._ey)
 
-        # 7. transient mode end test
-        if self._mode == 0:
+        # 7. transient mode end test (not while the measurement is stuck)
+        if stuck:
+            self._mode = 0
+        elif self._mode == 0:
             self._since_change += 1
             if not p.supervise_transient:
                 self._mode = 1
@@ -575,7 +662,7 @@ class SupervisoryAdaptiveController:
             self.ident.update(yc, w)
             self.order_sel.update(self.ident.loss_increments)
             self._accept_order(self.order_sel.order_test)
-        elif in_window:
+        elif in_window and not stuck:
             # frozen for lack of information: the identifier keeps running as the
             # excitation probe of the identifiability check (its estimates are
             # discarded on resume)
@@ -611,6 +698,7 @@ class SupervisoryAdaptiveController:
         "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_ident_stale", "_acc_order", "_streak_dir", "_streak_count",
         "_streak_target", "_shape_pos", "_shape_sum", "_shape_count",
         "_noise_mean", "_residual", "_u_s", "_u_c",
+        "_y_raw_prev", "_same_run", "_stuck", "_stuck_hold", "_stuck_resume",
     )
     _PARTS: tuple[str, ...] = ("ident", "order_sel", "mean", "ident_mon", "var_det", "cusum",
                                "dir_change", "smoother", "kf")

@@ -440,3 +440,72 @@ def test_state_survives_the_fmu_state_codec_bit_exactly():
     for a, b in zip(ref, got):
         for key in OUTPUT_NAMES:
             assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
+
+
+# ------------------------------------------------------------ sensor faults
+def _stuck_run(params: ControllerParameters, k0: int, k1: int):
+    """Extended arm, 2 short cycles; the controller is fed y(k0 - 1) for samples [k0, k1)."""
+    prog = _program(2)
+    sac = SupervisoryAdaptiveController(params)
+    plant = CMMPlant(PlantParameters(arm_extension=ARM["extended"], seed=0))
+    out = plant.outputs()
+    rows, snaps = [], []
+    last = held = 0.0
+    for k in range(len(prog.u_ref)):
+        fed = out.y
+        if k0 <= k < k1:
+            held = last if k == k0 else held
+            fed = held
+        last = fed
+        o = sac.step(fed, float(prog.u_ref[k]), int(prog.direction[k]))
+        rows.append(o)
+        snaps.append((sac.ident.get_state(), sac.mean.get_state(), sac.measurement_stuck))
+        out = plant.step(o["u"], H)
+    return rows, snaps, prog
+
+
+def test_stuck_measurement_freezes_estimation_and_holds_the_model():
+    p = PRESETS["default"]
+    prog = _program(2)
+    k0 = int(prog.events["start(+X)"]) + 20   # measured (2nd) cycle, in the estimation window
+    k1 = k0 + 200
+    rows, snaps, _ = _stuck_run(p, k0, k1)
+    n_det = k0 + p.stuck_samples - 1          # y(k) == y(k-1) from k0 on: detected here
+    n_end = k1 - 1 + (p.n_max + 3)            # hold-off of len(history) samples after y moves
+    assert not snaps[n_det - 1][2] and all(s[2] for s in snaps[n_det:n_end])
+    assert not snaps[n_end][2]
+    assert rows[n_det - 1]["estimating"]      # it was estimating before the detection
+    for k in range(n_det, n_end):
+        o = rows[k]
+        # documented reaction: estimation frozen, u = u_s, mode 0, model in use held
+        assert not o["estimating"] and o["mode"] == 0 and o["u"] == o["u_s"] and o["u_c"] == 0.0
+        assert np.array_equal(o["a"], rows[n_det - 1]["a"]) and o["order"] == rows[n_det - 1]["order"]
+        # the identifier and the measurement mean see none of these samples
+        assert snaps[k][0]["t"] == snaps[n_det - 1][0]["t"]
+        assert snaps[k][1] == snaps[n_det - 1][1]
+    # the model was in control before the fault: back to mode 1 at the end of the hold-off,
+    # estimation resumes (still inside the estimation window after the move event)
+    assert rows[n_end]["mode"] == 1
+    assert rows[n_end]["estimating"]
+    # the switch: without the monitor the identifier adapts on the frozen data
+    rows_off, snaps_off, _ = _stuck_run(p.replace(stuck_samples=0), k0, k1)
+    assert all(r["estimating"] for r in rows_off[n_det:k1])
+    assert not any(s[2] for s in snaps_off)
+    # nothing differs before the detection
+    for a, b in zip(rows[:n_det], rows_off[:n_det]):
+        assert a["u"] == b["u"]
+
+
+def test_stuck_monitor_needs_the_full_run_of_exact_repeats():
+    """stuck_samples - 1 repeats (or values that differ in the last bit) never trigger it."""
+    p = PRESETS["default"]
+    prog = _program(1)
+    k0 = int(prog.events["start(+X)"]) + 30
+    rows, snaps, _ = _stuck_run(p, k0, k0 + p.stuck_samples - 1)   # one repeat short
+    assert not any(s[2] for s in snaps)
+    sac = SupervisoryAdaptiveController(p)
+    y = 0.01
+    for k in range(40):
+        sac.step(y, 0.0, 0)
+        y = np.nextafter(y, 1.0)        # changes by one ulp every sample
+        assert not sac.measurement_stuck
