@@ -118,6 +118,31 @@ Presets
       J/J_ref 1.10 from release + 2 s; the event hit by the fault itself
       1.93x, shaping alone during the fault).  With a quantising converter
       choose it above the longest run of equal codes at rest.
+    * ``mean_step_threshold = 0.0015`` V, ``mean_step_window = 100``,
+      ``mean_step_quiet = 200``, ``mean_step_z = 6``: measurement-mean step
+      detector (see :mod:`controller.sac`).  The cumulative mean of eq. (11)
+      cannot follow a step of the sensor bias (0.05 V step at 12.8 s: still
+      ~0.025 V short 12 s later); an exponentially weighted mean instead
+      (``noise_mean_forgetting`` 0.995-0.999, seed 0) follows it but changes
+      the fault-free runs (retracted mean J 57.9% -> 57.3-57.7%, extended
+      p2p and the fault scenario's references move) and still fails the
+      fault scenario at 0.998 (0.05 V: max J/J_ref 1.39 from 2 s after the
+      step, 0.01-0.02 V: 0.41-1.13).  The detector compares the mean of 100
+      quiet samples (>= 0.5 s after a move event) with the quiet level;
+      fault-free (seeds 0-3, 3 arms, 6 cycles of the standard program) the
+      largest ``|m_W - Q|`` is 0.00055-0.00092 V (so 0.0015 V, 1.6x that,
+      still finds a 0.002 V step = the noise std); the z test (a step must
+      also be 6 standard errors of the window mean, from the window's own
+      spread) stops the false alarms of slowly decaying vibration: without
+      it the paper preset (weak damping) had 3-100 false detections per run
+      at mid/extended, with it none (defaults and paper, seeds 0-1, 3 arms).
+      No detection in any fault-free run: every fault-free figure is
+      bit-identical with the detector off.  Fault scenario (Python loop =
+      FMUs, seed 0): bias steps 0.002 / 0.01 / 0.02 / 0.05 V: max J/J_ref
+      from 2 s after the step 1.09 / 1.09 / 1.14 / 1.14 (before: up to 1.6 /
+      ... / 410), recovery 2.95 / 2.95 / 1.45 / 1.45 s.  Window 200 with
+      quiet 300 works on the full program too but never completes a quiet
+      window in the short program (0.9 s segments).
 ``PRESETS["paper"]``
     The paper's section 3.3 values (N_p = 4, R = 0.05, lambda = 0.99,
     N = 120, confidence 0.99, N_f = 3, n_max = 8, n_init = 2,
@@ -356,6 +381,16 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "consecutive samples with |u_c| at correction_limit that count as divergence"),
     _S("stability_margin", float, 0.995, 0.0, 1.0, "",
        "largest allowed closed-loop pole modulus of model + law", min_inclusive=False),
+    _S("mean_step_threshold", float, 0.0015, 0.0, None, "V",
+       "measurement-mean step detector: restart the mean when the mean of mean_step_window "
+       "quiet samples differs from the quiet level by more than this (0 = off)"),
+    _S("mean_step_window", int, 100, 2, 100000, "sample",
+       "window of the measurement-mean step detector"),
+    _S("mean_step_quiet", int, 200, 0, 1000000, "sample",
+       "samples after a move event before the mean step detector looks at y"),
+    _S("mean_step_z", float, 6.0, 0.0, None, "",
+       "the mean step must also exceed this many standard errors of the window mean "
+       "(from the window's own spread: a vibration is not a step)"),
     _S("stuck_samples", int, 5, 0, 1000000, "sample",
        "stuck-measurement monitor: y(t) == y(t-1) exactly for this many consecutive samples "
        "freezes estimation and the mean and gives u = u_s until y moves (0 = off)"),
@@ -425,6 +460,10 @@ class ControllerParameters:
     correction_limit: float = _default("correction_limit")
     correction_run: int = _default("correction_run")
     stability_margin: float = _default("stability_margin")
+    mean_step_threshold: float = _default("mean_step_threshold")
+    mean_step_window: int = _default("mean_step_window")
+    mean_step_quiet: int = _default("mean_step_quiet")
+    mean_step_z: float = _default("mean_step_z")
     stuck_samples: int = _default("stuck_samples")
 
     def __post_init__(self) -> None:

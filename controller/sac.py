@@ -4,7 +4,10 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
 
 1. **Measurement mean** (eq. 11, or its exponentially weighted variant):
    ``M(t)`` from ``y`` alone; the modelling and the state estimation use
-   ``y_c = y - M`` (``supervise_mean``).
+   ``y_c = y - M`` (``supervise_mean``).  With the mean-step detector
+   (``mean_step_threshold``, see 7.) ``M = offset + mean(y - offset)``, the
+   offset being the sum of the detected steps (0 without a step: eq. (11)
+   exactly).
 2. **Events and direction**: a change of ``direction`` or of ``u_ref`` is a
    move event (it opens the estimation window); a reversal of the travel
    direction (``DirectionChange``) is a known abrupt change.
@@ -44,6 +47,24 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
      history and ``mode = 1`` resumes at once if the held model was in
      control when the fault began (else the transient mode runs).
      Exposed as :attr:`SupervisoryAdaptiveController.measurement_stuck`.
+   * measurement-mean step (``mean_step_threshold``, 0 = off): the
+     cumulative mean of eq. (11) cannot follow a step of the sensor bias
+     (after 12 s it still lacks half of it).  *Quiet* samples are those at
+     least ``mean_step_quiet`` samples after a move event (the vibration of
+     the move has settled); ``Q`` is the mean of ``y`` over the quiet samples
+     since the last step.  Each time the last ``mean_step_window`` samples
+     are all quiet, their mean ``m_W`` is compared with ``Q``: a step is
+     declared when ``|m_W - Q| > mean_step_threshold``.  Reaction: the
+     offset of ``M`` takes the step ``m_W - Q`` (the samples since the last
+     move event, which entered the mean with the step, are corrected by the
+     same amount), the ``y_c`` history is shifted by it, ``Q = m_W``; the
+     data of the estimation window since the last move event were off by
+     the step, so the estimator of before that window (snapshot taken at the
+     event) is restored and its model put in use, the Kalman covariance
+     reset and the transient mode entered.  It covers a step between a move
+     event and the quiet window after it (the scenario's case: the step 50
+     ms into a move); one during a quiet window is found by the window after
+     it.  Flagged in the step's ``abrupt_change`` output.
    * estimation runs only inside the estimation window after a move event
      (``estimation_window``; 0 = always) and while the data are identifiable
      (``supervise_identifiability``: information matrix positive definite and
@@ -239,6 +260,17 @@ class SupervisoryAdaptiveController:
         self._stuck = False          # measurement declared stuck (incl. the hold-off after it)
         self._stuck_hold = 0         # samples of hold-off left after the measurement moved
         self._stuck_resume = False   # the model in use was in control when the fault began
+        # measurement-mean step detector (mean_step_threshold)
+        self._q_buf = [0.0] * p.mean_step_window   # last quiet samples of y (ring)
+        self._q_pos = 0
+        self._q_run = 0              # consecutive quiet samples (since the last event/restart)
+        self._q_sum = 0.0            # running sum of _q_buf
+        self._q_sq = 0.0             # running sum of squares of _q_buf
+        self._q_level = 0.0          # mean of y over the quiet samples since the last restart
+        self._q_count = 0
+        self._mean_step = False      # a step was detected on this sample
+        self._pre_event: dict[str, Any] | None = None   # estimator at the last move event
+        self._mean_offset = 0.0      # sum of the detected mean steps (V)
 
     # ------------------------------------------------------------------ helpers
     def _estimator_state(self) -> dict[str, Any]:
@@ -399,6 +431,66 @@ class SupervisoryAdaptiveController:
                 self._mode = 1
         return True
 
+    def _mean_step_test(self, y: float, m: float, event: bool) -> float:
+        """Step detector of the measurement mean; returns the (possibly restarted) mean."""
+        p = self.params
+        self._mean_step = False
+        # quiet: at least mean_step_quiet samples after the last move event (the event
+        # counter is updated later in the step; it counts samples since the event)
+        if event or self._since_event + 1 < p.mean_step_quiet or self._t == 0:
+            self._q_run = 0
+            return m
+        W = p.mean_step_window
+        buf, pos = self._q_buf, self._q_pos
+        if self._q_run == 0:
+            self._q_sum = 0.0
+            self._q_sq = 0.0
+        old = buf[pos] if self._q_run >= W else 0.0
+        self._q_sum += y - old
+        self._q_sq += y * y - old * old
+        buf[pos] = y
+        self._q_pos = (pos + 1) % W
+        self._q_run += 1
+        if self._q_run < W:
+            return m
+        if self._q_run % W == 0:
+            # re-sum exactly once per window so that rounding cannot accumulate
+            self._q_sum = math.fsum(buf)
+            self._q_sq = math.fsum(v * v for v in buf)
+        mw = self._q_sum / W
+        if self._q_count == 0:
+            self._q_level, self._q_count = mw, W
+            return m
+        d = abs(mw - self._q_level)
+        # standard error of the window mean from the window's own spread: a decaying
+        # vibration (or an unannounced pulse) has a large spread, a bias step none
+        var_w = max(self._q_sq / W - mw * mw, 0.0)
+        if d > p.mean_step_threshold and d * d * W > p.mean_step_z ** 2 * var_w:
+            self._mean_step = True
+            step = mw - self._q_level
+            # M = offset + mean of (y - offset): the offset takes the step; the samples
+            # since the last move event (where the step lies) entered the mean with it
+            self._mean_offset += step
+            st = self.mean.get_state()
+            k = max(int(st["k"]), 1)
+            st["mean"] = st["mean"] - step * min(self._since_event + 1, k) / k
+            self.mean.set_state(st)
+            # the history (all inside the quiet window, after the step) on the new mean
+            if p.supervise_mean:
+                self._yh = [v - step for v in self._yh]
+            self._q_level, self._q_count = mw, W
+            self._q_run = 0
+            return self._mean_offset + st["mean"]
+        # quiet level: mean over the quiet windows since the last restart
+        self._q_count += 1
+        self._q_level += (y - self._q_level) / self._q_count
+        return m
+
+    @property
+    def mean_offset(self) -> float:
+        """Sum of the measurement-mean steps detected so far (V; see ``mean_step_threshold``)."""
+        return float(self._mean_offset)
+
     @property
     def measurement_stuck(self) -> bool:
         """True while the stuck-measurement supervision is active (see ``stuck_samples``)."""
@@ -457,7 +549,12 @@ class SupervisoryAdaptiveController:
         stuck = self._stuck
 
         # 1. measurement mean (eq. 11); a stuck measurement is kept out of it
-        m = self.mean.value if stuck else self.mean.update(y)
+        self._mean_step = False
+        off = self._mean_offset
+        m = off + (self.mean.value if stuck else self.mean.update(y - off))
+        if p.mean_step_threshold > 0.0 and not stuck:
+            event = direction != self._dir_prev or u_ref != self._u_ref_prev
+            m = self._mean_step_test(y, m, event)
         if p.supervise_mean:
             self._noise_mean = m
             yc = y - m
@@ -525,6 +622,10 @@ class SupervisoryAdaptiveController:
         u_s = self.smoother.update(u_r)
 
         # 4a. estimation on/off: window after move events, identifiability
+        if self._since_event == 0 and p.mean_step_threshold > 0.0:
+            # the estimator before this move's estimation window (mean-step reaction)
+            self._pre_event = (self._est_saved if self._est_saved is not None
+                               else self._estimator_state())
         in_window = p.estimation_window == 0 or self._since_event < p.estimation_window
         if stuck:
             # a stuck measurement carries no information: estimation frozen, the
@@ -567,12 +668,25 @@ class SupervisoryAdaptiveController:
             c_alarm = self.cusum.update(res) if self._res_count > _SCALE_MEMORY else False
             if (f_alarm or c_alarm) and self._mode == 1:
                 abrupt = True
+        if self._mean_step:
+            abrupt = True
         self._abrupt = abrupt
         if abrupt:
             self.kf.reset_covariance(p.kalman_reset)
 
         # 4c. model in use
-        if restored:
+        if self._mean_step and self._pre_event is not None:
+            # a step of the measurement mean since the quiet level before the last move
+            # event: the data of that move's estimation window were off by the step.
+            # Back to the estimator of before the window, its model in use, transient.
+            snap = self._pre_event
+            self.ident.set_state(dict(snap["ident"]))
+            self._ident_stale = True
+            self._est_saved = snap
+            self._estimating = False
+            self._set_model(int(snap["accept"][0]))
+            self._enter_transient()
+        elif restored:
             mem = self._mem[str(direction)]
             if self._estimating:
                 self._set_model(self._acc_order)
@@ -699,6 +813,7 @@ class SupervisoryAdaptiveController:
         "_streak_target", "_shape_pos", "_shape_sum", "_shape_count",
         "_noise_mean", "_residual", "_u_s", "_u_c",
         "_y_raw_prev", "_same_run", "_stuck", "_stuck_hold", "_stuck_resume",
+        "_q_pos", "_q_run", "_q_sum", "_q_sq", "_q_level", "_q_count", "_mean_step", "_mean_offset",
     )
     _PARTS: tuple[str, ...] = ("ident", "order_sel", "mean", "ident_mon", "var_det", "cusum",
                                "dir_change", "smoother", "kf")
@@ -724,6 +839,8 @@ class SupervisoryAdaptiveController:
         st["a"] = self._a.copy()
         st["b"] = self._b.copy()
         st["est_saved"] = copy.deepcopy(self._est_saved)
+        st["pre_event"] = copy.deepcopy(self._pre_event)
+        st["q_buf"] = np.array(self._q_buf)
         st["mem"] = copy.deepcopy(self._mem)
         return st
 
@@ -742,7 +859,8 @@ class SupervisoryAdaptiveController:
             raise ValueError(f"state must be a dict with version {_STATE_VERSION!r}, "
                              f"got {type(state).__name__} "
                              f"{state.get('version') if isinstance(state, dict) else ''!r}")
-        missing = ({"params", "yh", "uh", "wh", "pred", "shape_buf", "a", "b", "est_saved", "mem"}
+        missing = ({"params", "yh", "uh", "wh", "pred", "shape_buf", "a", "b", "est_saved", "mem",
+                    "pre_event", "q_buf"}
                    | set(self._PARTS) | {n[1:] for n in self._SCALARS}) - set(state)
         if missing:
             raise ValueError(f"state is missing keys {sorted(missing)}")
@@ -774,6 +892,12 @@ class SupervisoryAdaptiveController:
         new._a = a.copy()
         new._b = b.copy()
         new._est_saved = copy.deepcopy(state["est_saved"])
+        new._pre_event = copy.deepcopy(state["pre_event"])
+        qb = np.asarray(state["q_buf"], dtype=float)
+        if qb.shape != (params.mean_step_window,):
+            raise ValueError(f"state q_buf must have shape ({params.mean_step_window},), "
+                             f"got {qb.shape}")
+        new._q_buf = [float(v) for v in qb]
         new._mem = copy.deepcopy(state["mem"])
         # the law is a deterministic function of the model in use (kf.A, kf.B, kf.C)
         new._law = None

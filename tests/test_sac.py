@@ -509,3 +509,62 @@ def test_stuck_monitor_needs_the_full_run_of_exact_repeats():
         sac.step(y, 0.0, 0)
         y = np.nextafter(y, 1.0)        # changes by one ulp every sample
         assert not sac.measurement_stuck
+
+
+def _bias_run(params: ControllerParameters, k0: int, step: float):
+    """Extended arm, 2 short cycles; ``step`` V added to the y fed from sample k0 on."""
+    prog = _program(2)
+    sac = SupervisoryAdaptiveController(params)
+    plant = CMMPlant(PlantParameters(arm_extension=ARM["extended"], seed=0))
+    out = plant.outputs()
+    rows, fed = [], []
+    for k in range(len(prog.u_ref)):
+        y = out.y + (step if k >= k0 else 0.0)
+        fed.append(y)
+        o = sac.step(y, float(prog.u_ref[k]), int(prog.direction[k]))
+        o["mean_offset"] = sac.mean_offset
+        rows.append(o)
+        out = plant.step(o["u"], H)
+    return rows, np.array(fed), prog
+
+
+def test_mean_step_detector_follows_a_bias_step():
+    p = PRESETS["default"]
+    prog = _program(2)
+    ke = int(prog.events["start(+X)"])       # measured cycle's +X move event
+    k0, step = ke + 20, 0.05                 # the step 50 ms into the move (as in the scenario)
+    rows, fed, _ = _bias_run(p, k0, step)
+    m = np.array([r["noise_mean"] for r in rows])
+    # reference: eq. (11) on the data without the step, plus the step
+    k = np.arange(1, len(fed) + 1)
+    clean = fed - np.where(k - 1 >= k0, step, 0.0)
+    ideal = np.cumsum(clean) / k + np.where(k - 1 >= k0, step, 0.0)
+    # stated time: the first full quiet window after the event (quiet + window samples)
+    k_det = ke + p.mean_step_quiet + p.mean_step_window
+    assert np.all(np.abs(m[k_det:] - ideal[k_det:]) < 0.05 * step)
+    # before the step: eq. (11) exactly
+    assert np.allclose(m[:k0], np.cumsum(fed[:k0]) / k[:k0], rtol=1e-12, atol=1e-15)
+    # one detection, in the quiet part of the move: the offset takes the step; the
+    # reaction is documented as an abrupt change with the transient mode
+    off = np.array([r["mean_offset"] for r in rows])
+    det = np.flatnonzero(np.diff(off)) + 1
+    assert len(det) == 1 and ke + p.mean_step_quiet <= det[0] < k_det
+    assert abs(off[-1] - step) < 0.05 * step
+    r = rows[det[0]]
+    assert r["abrupt_change"] and r["mode"] == 0 and not r["estimating"]
+    # the switch: the cumulative mean alone still lacks most of the step at the end
+    rows_off, _, _ = _bias_run(p.replace(mean_step_threshold=0.0), k0, step)
+    m_off = rows_off[-1]["noise_mean"]
+    assert ideal[-1] - m_off > 0.5 * step
+    assert abs(ideal[-1] - m[-1]) < 0.05 * step
+
+
+def test_mean_step_detector_inert_without_a_step():
+    """Fault-free: the run with the detector on is bit-identical to the run with it off."""
+    p = PRESETS["default"]
+    rows_on, _, _ = _bias_run(p, 10 ** 9, 0.0)
+    rows_off, _, _ = _bias_run(p.replace(mean_step_threshold=0.0), 10 ** 9, 0.0)
+    assert all(r["mean_offset"] == 0.0 for r in rows_on)
+    for a, b in zip(rows_on, rows_off):
+        for key in OUTPUT_NAMES:
+            assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
