@@ -186,24 +186,9 @@ def test_u_within_limits_for_every_fault(short_run):
         assert np.abs(u).max() <= np.abs(ts["u_ref_V"]).max() + p.correction_limit + 1e-12
 
 
-_STUCK = pytest.mark.xfail(strict=True, reason=(
-    "controller finding (issue 8): the identifier keeps estimating on the frozen y (estimating "
-    "stays True, no supervision sees a constant measurement); u_c reaches correction_limit, "
-    "J of the next events is ~7.5x the fault-free run and bursts up to ~7x recur 12 s later "
-    "(full scenario: back within 20% only ~15 s after the release); see "
-    "results/faults/summary.md"))
-_BIAS = pytest.mark.xfail(strict=True, reason=(
-    "controller finding (issue 8): after a step in the measurement's bias the adapted models "
-    "differ lastingly from the fault-free run: bursts of u_c at correction_limit, J up to "
-    "~410x the fault-free run 12 s after a 0.05 V step, and even 0.002 V (= noise_std) gives "
-    "a 1.6x event 15 s later (full scenario; noise_mean, a cumulative mean by default, is "
-    "still ~0.025 V short of the new level 12 s after a 0.05 V step); see "
-    "results/faults/summary.md"))
-
-
 @pytest.mark.parametrize("name", [
-    pytest.param("sensor stuck", marks=_STUCK),
-    pytest.param("sensor bias step", marks=_BIAS),
+    "sensor stuck",
+    "sensor bias step",
     "actuator saturation",
     "arm switch",
 ])
