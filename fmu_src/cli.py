@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -109,6 +110,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p_val.set_defaults(func=_cmd_validate)
 
     args = parser.parse_args(argv)
+    # One BLAS thread: the matrices here are tiny (at most 33 x 33); on a loaded
+    # machine OpenBLAS's worker threads made one 17 x 17 expm take ~8 ms instead of
+    # ~25 us and added ~20 us of CPU per closed-loop sample (benchmarks/bench_speed.py);
+    # results are bit-identical. Only takes effect before numpy is first imported,
+    # and a value the user has set is kept.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     return args.func(args)
 
 
