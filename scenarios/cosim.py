@@ -171,9 +171,22 @@ class FmuInstance:
 
 def progress(iterable: Iterable, total: int, label: str, enabled: bool = True,
              stream=sys.stderr, width: int = 30) -> Iterable:
-    """A dependency-free text progress bar (updated about every 2%)."""
+    """A dependency-free text progress bar (updated about every 2%).
+
+    On a terminal the bar is redrawn in place; into a file or pipe (CI logs)
+    only quarter marks are written, one line each.
+    """
     if not enabled or total <= 0:
         yield from iterable
+        return
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    if not tty:
+        marks = {max(0, (total * q) // 4 - 1) for q in (1, 2, 3, 4)}
+        for i, item in enumerate(iterable):
+            yield item
+            if i in marks:
+                stream.write(f"{label}: {100 * (i + 1) / total:5.1f}%\n")
+                stream.flush()
         return
     step = max(1, total // 50)
     for i, item in enumerate(iterable):
