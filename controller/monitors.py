@@ -136,8 +136,12 @@ class ExponentialMeanParameters:
         object.__setattr__(self, "forgetting", a)
 
 
-class ExponentialMean:
+class ExponentialMean(CumulativeMean):
     """Exponentially weighted measurement mean with a cumulative start-up.
+
+    Equal to eq. (11) while ``1/k > 1 - a``, then an exponential mean with
+    memory ``1/(1-a)`` samples; ``value``, ``count`` and the state are those
+    of :class:`CumulativeMean`.
 
     Parameters
     ----------
@@ -146,10 +150,9 @@ class ExponentialMean:
     """
 
     def __init__(self, forgetting: float = 0.999) -> None:
+        super().__init__()
         self.params = ExponentialMeanParameters(forgetting=forgetting)
         self._g_min = 1.0 - self.params.forgetting
-        self._k = 0
-        self._m = 0.0
 
     def update(self, y: float) -> float:
         """Add ``y(k)`` (V) and return the mean estimate (V).
@@ -166,23 +169,6 @@ class ExponentialMean:
         self._m = self._m + g * (y - self._m)
         self._k = k
         return self._m
-
-    @property
-    def value(self) -> float:
-        """Current mean estimate (V)."""
-        return self._m
-
-    def get_state(self) -> dict[str, Any]:
-        """State as a dict (copies)."""
-        return {"k": self._k, "mean": self._m}
-
-    def set_state(self, state: dict[str, Any]) -> None:
-        """Restore a state from :meth:`get_state`."""
-        k = int(state["k"])
-        m = check_finite("state['mean']", state["mean"])
-        if k < 0:
-            raise ValueError(f"state['k'] must be >= 0, got {k}")
-        self._k, self._m = k, m
 
 
 @dataclass(frozen=True)
