@@ -36,6 +36,7 @@ import csv
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
@@ -167,6 +168,28 @@ class FmuInstance:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+
+def start_run(out: Path) -> tuple:
+    """The common start of a scenario's ``run``.
+
+    Returns
+    -------
+    tuple
+        ``(plt, out, t_start)``: :mod:`matplotlib.pyplot` on the
+        non-interactive Agg backend (imported here, not at module import),
+        the output folder as a :class:`~pathlib.Path` (created), and
+        ``time.perf_counter()`` at the start.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return plt, out, t_start
 
 
 def progress(iterable: Iterable, total: int, label: str, enabled: bool = True,

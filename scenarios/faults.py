@@ -324,13 +324,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
     str
         The Markdown summary.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t_start = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    plt, out, t_start = cosim.start_run(out)
     cycles = (4 if short else 6) if cycles is None else int(cycles)
     if cycles < FAULT_CYCLE + 2:
         raise ValueError(f"cycles must be >= {FAULT_CYCLE + 2} (fault in cycle "

@@ -111,15 +111,9 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/forgetting"), short
     str
         The Markdown summary.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from controller import ControllerParameters
 
-    t_start = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    plt, out, t_start = cosim.start_run(out)
     if short:
         cycles = 1
     factors = (0.95, 0.998) if short else FORGETTING

@@ -166,13 +166,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/reversal"), short: 
     str
         The Markdown summary.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t_start = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    plt, out, t_start = cosim.start_run(out)
     if short:
         cycles = 2
     prog = reversal_program(cycles)
