@@ -9,7 +9,7 @@ capacity ``n_max`` (``sac-fmu build --n-max 12``): outputs ``a[1]..a[N]``,
 ``b[0]..b[N-1]``, ``loss[1]..loss[N]`` with ``N = n_max``; the parameter
 ``n_max`` (and ``n_init``) is bounded by that capacity.
 
-Behaviour at the FMI boundary (documented in ``docs/fmu.md`` and the FMU's
+Behaviour at the FMI boundary (documented in README.md, "FMU interfaces", and the FMU's
 ``documentation/index.html``):
 
 - one ``doStep`` = one sample; a step other than ``sample_period`` is an
