@@ -216,36 +216,9 @@ def bench_long_run(quick: bool) -> str:
 
 
 # ------------------------------------------------------------------ 3. order recovery
-def _poly(order: int) -> np.ndarray:
-    freqs = [0.35, 1.0, 1.8, 2.5]
-    poles = []
-    for i in range(order // 2):
-        poles += [0.9 * np.exp(1j * freqs[i]), 0.9 * np.exp(-1j * freqs[i])]
-    return np.real(np.poly(poles))
-
-
-B_OF = {2: [1.0, 0.5], 4: [1.0, 0.5, -0.4, 0.3], 6: [1.0, 0.5, -0.4, 0.3, 0.2, -0.2]}
-
-
-def simulate_switching_arx(models, switch_times, T, seed, noise=0.1):
-    rng = np.random.default_rng(seed)
-    u = rng.standard_normal(T)
-    v = noise * rng.standard_normal(T)
-    y = np.zeros(T)
-    seg = 0
-    for t in range(T):
-        while seg + 1 < len(models) and t >= switch_times[seg]:
-            seg += 1
-        a, b = models[seg]
-        acc = v[t]
-        for i in range(1, len(a)):
-            if t - i >= 0:
-                acc -= a[i] * y[t - i]
-        for i in range(len(b)):
-            if t - 1 - i >= 0:
-                acc += b[i] * u[t - 1 - i]
-        y[t] = acc
-    return y, u
+# the ARX test systems and their simulator are the order tests' own (one definition)
+sys.path.insert(0, str(ROOT / "tests"))
+from test_order import B_OF, _poly, simulate_switching_arx  # noqa: E402,F401
 
 
 def run_orders(y, u, N=120, n_max=8):
