@@ -53,11 +53,13 @@ and, per run, plant y, the y fed to the controller, the controller's u, the
 command sent to the plant after the actuator fault (``u_applied_*``: applied
 over the next interval, the contract's exchange), mode), ``events.csv`` (J of every event of every run, the
 reference and their ratio), ``faults.png`` (y and u around each fault) and
-``summary.md`` (the table).
+``summary.md`` (the table) and ``summary.json`` (the same per fault, with
+the J ratio of every event).
 """
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -492,7 +494,25 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
     lines += ["", f"Run time: {elapsed:.1f} s."]
     summary = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(summary)
+    (out / "summary.json").write_text(json.dumps(
+        {"seed": seed, "cycles": cycles, "tolerance": TOLERANCE,
+         "recovery_deadline_s": RECOVERY_TIME,
+         "faults": {name: _result_record(r) for name, r in results.items()}}, indent=1))
     return summary
+
+
+def _result_record(r: dict[str, Any]) -> dict[str, Any]:
+    """One fault's result as plain JSON values (``summary.json``)."""
+    rec = r["recovery"]
+    f = r["fault"]
+    return {"kind": f.kind, "start_s": f.start, "end_s": f.end, "value": f.value,
+            "passed": bool(r["passed"]), "u_within_limits": bool(r["u_within"]),
+            "u_range_V": list(r["u_range"]), "u_c_max_V": r["u_c_max"],
+            "recovery_time_s": None if math.isinf(rec["recovery_time"]) else rec["recovery_time"],
+            "worst_abs_deviation_after": rec["worst_after"],
+            "max_ratio_after": rec["max_after"], "events_after_deadline": rec["n_after_deadline"],
+            "worst_ratio_during": rec["worst_during"],
+            "ratios": rec["ratios"]}
 
 
 def main() -> None:  # pragma: no cover - convenience
@@ -502,8 +522,9 @@ def main() -> None:  # pragma: no cover - convenience
     ap.add_argument("--dist", default="dist")
     ap.add_argument("--out", default="results/faults")
     ap.add_argument("--short", action="store_true")
+    ap.add_argument("--seed", type=int, default=0, help="plant noise seed")
     args = ap.parse_args()
-    print(run(Path(args.dist), Path(args.out), short=args.short))
+    print(run(Path(args.dist), Path(args.out), short=args.short, seed=args.seed))
 
 
 if __name__ == "__main__":  # pragma: no cover

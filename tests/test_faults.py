@@ -72,6 +72,27 @@ def test_outputs_written(short_run):
         assert f"| {name} |" in short_run["summary"]
 
 
+def test_summary_json_agrees_with_events_csv(short_run):
+    """summary.json: the ratios of events.csv, and the verdict recomputed from them."""
+    import json
+
+    doc = json.loads((short_run["out"] / "summary.json").read_text())
+    prog, h = short_run["prog"], short_run["prog"].sample_period
+    assert doc["tolerance"] == F.TOLERANCE
+    for name, f in short_run["faults"].items():
+        res = doc["faults"][name]
+        rows = {r["event"]: r for r in short_run["events"] if r["run"] == name}
+        assert set(res["ratios"]) == set(rows)
+        for ev, ratio in res["ratios"].items():
+            r = rows[ev]
+            assert ratio == pytest.approx(float(r["J"]) / float(r["J_reference"]), rel=1e-12)
+        deadline = f.samples(h)[1] + round(F.RECOVERY_TIME / h)
+        late = [res["ratios"][ev] for ev in rows if prog.events[ev] >= deadline]
+        verdict = (len(late) >= 2 and max(abs(v - 1) for v in late) <= F.TOLERANCE
+                   and res["u_within_limits"])
+        assert res["passed"] == verdict, name
+
+
 def test_faults_are_injected_as_defined(short_run):
     ts, h = short_run["ts"], short_run["prog"].sample_period
     fs = short_run["faults"]
