@@ -1,4 +1,5 @@
-"""Tests of controller.order.OrderSelector: F-test against scipy, persistence, order recovery."""
+"""Tests of controller.order.OrderSelector: F-test against scipy, persistence, order recovery,
+and the order on the CMM plant against references of the order in the plant."""
 
 from __future__ import annotations
 
@@ -197,29 +198,286 @@ def test_non_finite_or_misshaped_increments_rejected_without_state_change():
         assert np.array_equal(np.asarray(before[key]), np.asarray(after[key])), key
 
 
+# ------------------------------------------------------------------ on the plant
+#
+# Issue 3's last item: "on the plant models the accepted order with the arm
+# extended is higher than with it retracted" (paper Fig. 3: more vibration
+# modes in the band at the extended position).  The helpers below give two
+# references for the order *in the plant* (independent of the controller): the
+# exact sampled plant's modes whose ring-down after a move is visible above the
+# noise, and the balanced-truncation order whose step response is within the
+# noise; and the batch least-squares losses of ARX(k, k-1) on one transient
+# window (the criterion the on-line F-test approximates).
+# ``benchmarks/order_vs_extension.py`` prints all of them for seeds 1-4.
+
+H = 0.0025  # sample period [s] (400 Hz, paper section 3.3)
+MOVE = 400  # samples per move and per rest (1 s)
+#: the motion program's moves as the controller sees them: 1 V for 1 s, 0 for 1 s (6 cycles)
+MOVES = np.tile(np.r_[np.ones(MOVE), np.zeros(MOVE)], 6)
+#: samples after each command step that count as its transient (0.4 s)
+TRANSIENT = 160
+
+
+def plant_params(extension: float, seed: int = 1, **kwargs):
+    """Plant parameters of these tests: defaults (noise 2 mV), no sensor bias."""
+    import plant_models
+
+    return plant_models.PlantParameters(arm_extension=extension, seed=seed, sensor_bias=0.0, **kwargs)
+
+
+def transient_mask(T: int, skip: int = 2 * MOVE, length: int = TRANSIENT) -> np.ndarray:
+    """Samples t >= skip within ``length`` samples after a step of MOVES, shape (T,) bool."""
+    t = np.arange(T)
+    return (t >= skip) & (t % MOVE < length)
+
+
+def sampled_plant(params, h: float = H) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact zero-order-hold sampling of the plant moving +X, fractional delay included.
+
+    With the servo delay ``tau = d h + delta`` (0 <= delta < h), over
+    ``[k h, (k+1) h]`` the servo sees ``u(k-d-1)`` for ``delta`` and then
+    ``u(k-d)``::
+
+        x(k+1) = Phi x(k) + Gamma_0 u(k-d) + Gamma_1 u(k-d-1),
+        Phi = e^(A h), Gamma_0 = int_0^(h-delta) e^(A s) B ds,
+        Gamma_1 = e^(A (h-delta)) int_0^delta e^(A s) B ds
+
+    (matrix exponentials of the augmented ``[[A, B], [0, 0]]``).
+
+    Returns
+    -------
+    A, B, C : ndarray, shapes (m, m), (m, 1), (1, m)
+        State ``[x(k); u(k-1); ...; u(k-d-1)]``, ``m = n + d + 1``,
+        ``y(k) = C x(k)`` [V] (no bias, no noise), input u(k) [V].
+    """
+    import scipy.linalg
+
+    import plant_models
+
+    G = plant_models.linear_model(params, +1)
+    A, B, C = (np.asarray(M, dtype=float) for M in (G.A, G.B, G.C))
+    n = A.shape[0]
+    tau = float(params.servo_delay)
+    d = int(math.floor(tau / h + 1e-9))
+    delta = tau - d * h
+
+    def zoh(T: float) -> tuple[np.ndarray, np.ndarray]:
+        M = np.zeros((n + 1, n + 1))
+        M[:n, :n] = A * T
+        M[:n, n:] = B * T
+        E = scipy.linalg.expm(M)
+        return E[:n, :n], E[:n, n:]
+
+    Phi, _ = zoh(h)
+    Pa, Gam0 = zoh(h - delta)
+    _, Gd = zoh(delta)
+    Gam1 = Pa @ Gd
+    m = n + d + 1
+    Ad = np.zeros((m, m))
+    Bd = np.zeros((m, 1))
+    Cd = np.zeros((1, m))
+    Ad[:n, :n] = Phi
+    # u(k-j) is state n + j - 1 (j = 1..d+1); u(k) enters through B
+    if d == 0:
+        Bd[:n] += Gam0
+    else:
+        Ad[:n, n + d - 1 : n + d] += Gam0
+    Ad[:n, n + d : n + d + 1] += Gam1
+    Bd[n, 0] = 1.0
+    for j in range(1, d + 1):
+        Ad[n + j, n + j - 1] = 1.0
+    Cd[0, :n] = C
+    return Ad, Bd, Cd
+
+
+def _lsim(A: np.ndarray, B: np.ndarray, C: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """y(k) = C x(k), x(k+1) = A x(k) + B u(k), x(0) = 0; shape (len(u),)."""
+    x = np.zeros(A.shape[0])
+    y = np.empty(len(u))
+    b, c = B[:, 0], C[0]
+    for k, uk in enumerate(u):
+        y[k] = c @ x
+        x = A @ x + b * uk
+    return y
+
+
+def detection_level(n_max: int = 8, window: int = N_WINDOW, confidence: float = 0.99) -> float:
+    """Energy [noise variances] a pole pair must remove from a window's RSS to pass F(k, k+2).
+
+    ``2 F_confidence(2, N - 2 n_max)`` (the F-test of k against k + 2 with the
+    residual at the noise level): 9.6 for N = 120, n_max = 8, 99 %.
+    """
+    return 2.0 * float(stats.f.ppf(confidence, 2, window - 2 * n_max))
+
+
+def visible_order(params, window: int = N_WINDOW, level: float | None = None) -> int:
+    """Poles of the sampled plant whose ring-down after a 1 V step is visible above the noise.
+
+    The step's deviation from the steady state decays as ``Phi^k`` once the
+    delayed command has arrived (k >= d + 1); it is split into the modes of
+    ``Phi`` (distinct eigenvalues), and a mode counts (2 poles for a complex
+    pair) if its energy over the first ``window`` samples is above ``level``
+    noise variances (default :func:`detection_level`).
+    """
+    import scipy.linalg
+
+    level = detection_level(window=window) if level is None else level
+    A, B, C = sampled_plant(params)
+    n = A.shape[0] - int(math.floor(params.servo_delay / H + 1e-9)) - 1
+    x = np.zeros(A.shape[0])
+    for _ in range(A.shape[0] - n):
+        x = A @ x + B[:, 0]
+    xss = np.linalg.solve(np.eye(A.shape[0]) - A, B[:, 0])
+    lam, V = scipy.linalg.eig(A[:n, :n])
+    coef = (C[0, :n] @ V) * np.linalg.solve(V, (x - xss)[:n])
+    k = np.arange(window)
+    count = 0
+    for i in range(n):
+        if lam[i].imag < 0.0:
+            continue  # the conjugate is counted with its partner
+        pair = abs(lam[i].imag) > 1e-12
+        sig = coef[i] * lam[i] ** k
+        sig = 2.0 * sig.real if pair else sig.real
+        if np.sum(sig**2) > level * params.noise_std**2:
+            count += 2 if pair else 1
+    return count
+
+
+def balanced_truncation_order(params, window: int = N_WINDOW, level: float | None = None) -> int:
+    """Smallest balanced-truncation order whose 1 V step response is within the noise.
+
+    Square-root balanced truncation of :func:`sampled_plant` (gramians from
+    ``scipy.linalg.solve_discrete_lyapunov``); the order r is accepted when,
+    after both steps of one cycle of MOVES (up and down), the error energy of
+    the reduced model over the first ``window`` samples is below ``level``
+    noise variances (default :func:`detection_level`).
+    """
+    import scipy.linalg
+
+    level = detection_level(window=window) if level is None else level
+    A, B, C = sampled_plant(params)
+    Wc = scipy.linalg.solve_discrete_lyapunov(A, B @ B.T)
+    Wo = scipy.linalg.solve_discrete_lyapunov(A.T, C.T @ C)
+
+    def factor(W: np.ndarray) -> np.ndarray:
+        w, V = np.linalg.eigh((W + W.T) / 2.0)
+        return V * np.sqrt(np.clip(w, 0.0, None))
+
+    Lc, Lo = factor(Wc), factor(Wo)
+    U, s, Vt = np.linalg.svd(Lo.T @ Lc)
+    u = MOVES[: 2 * MOVE]
+    y = _lsim(A, B, C, u)
+    windows = np.r_[np.arange(window), MOVE + np.arange(window)]
+    for r in range(1, A.shape[0] + 1):
+        S = np.diag(s[:r] ** -0.5)
+        T, Ti = Lc @ Vt[:r].T @ S, S @ U[:, :r].T @ Lo.T
+        e = y - _lsim(Ti @ A @ T, Ti @ B, C @ T, u)
+        if max(np.sum(e[windows[:window]] ** 2), np.sum(e[windows[window:]] ** 2)) < (
+            level * params.noise_std**2
+        ):
+            return r
+    return A.shape[0]
+
+
+def arx_losses(y: np.ndarray, w: np.ndarray, idx: np.ndarray, k_max: int) -> np.ndarray:
+    """Batch least-squares RSS of ARX(k, k-1), k = 1..k_max, over the equations ``idx``.
+
+    ``y(t) = -sum_{i=1..k} a_i y(t-i) + sum_{i=0..k-1} b_i w(t-1-i)`` (the
+    identifier's model, eq. 1), regressors from the whole record
+    (``idx >= k_max``); ``numpy.linalg.lstsq``.  Returns shape (k_max,) [V^2].
+    """
+    rss = np.empty(k_max)
+    for k in range(1, k_max + 1):
+        X = np.column_stack([c for i in range(1, k + 1) for c in (y[idx - i], w[idx - i])])
+        th, *_ = np.linalg.lstsq(X, y[idx], rcond=None)
+        rss[k - 1] = np.sum((y[idx] - X @ th) ** 2)
+    return rss
+
+
+def test_sampled_plant_is_the_plant_simulation():
+    """The exact sampling with the fractional delay reproduces plant_models.simulate."""
+    plant_models = pytest.importorskip("plant_models")
+    u = MOVES[: 2 * MOVE]
+    for e in (0.0, 1.0):
+        for tau in (0.003, 0.0025):
+            p = plant_params(e, noise_std=0.0, servo_delay=tau)
+            y = plant_models.simulate(p, u, H, fixed_direction=+1)["y"]
+            assert np.max(np.abs(_lsim(*sampled_plant(p), u) - y)) < 1e-12
+
+
+def test_on_plant_extended_arm_has_more_visible_modes_than_retracted():
+    """The plant carries the paper's premise (Fig. 3): more modes in the band extended.
+
+    Figures (noise 2 mV, level 9.6 noise variances over 120 samples):
+    visible poles of the step ring-down 8 retracted (servo 7.2 Hz damped,
+    filter, drive 30.8 Hz, arm 64.6 Hz; the 143-231 Hz arm modes carry < 1
+    noise variance), 14 extended (servo, filter, 14, 21.2, 26.5, 30.8,
+    34.2 Hz: 150386, 191, 757783, 8494, 3347, 1573, 1150 noise variances);
+    balanced-truncation order within the noise 10 retracted, 15 extended.
+    """
+    pytest.importorskip("plant_models")
+    ret, ext = plant_params(0.0), plant_params(1.0)
+    v_ret, v_ext = visible_order(ret), visible_order(ext)
+    b_ret, b_ext = balanced_truncation_order(ret), balanced_truncation_order(ext)
+    # 4 of the retracted arm's modes are in the model, only the 64.6 Hz one is visible
+    assert v_ext > v_ret
+    assert b_ext > b_ret
+    # the two references agree on the ranking at the mid arm too (in between or equal)
+    mid = plant_params(0.5)
+    assert v_ret <= visible_order(mid) <= v_ext
+
+
+def test_on_plant_one_step_prediction_needs_fewer_arx_parameters_extended():
+    """Why the F-test ranks the arms the other way (the xfail below): its criterion.
+
+    The F-test compares one-step prediction errors.  On the noise-free
+    response of one move (batch least squares over the 120 samples after the
+    step: the order window), ARX(k, k-1) leaves less than the detection level
+    (9.6 noise variances) from k = 5 extended but only from k = 11 retracted
+    (RSS / sigma^2 at k = 1..12, up-step: extended 23816 459 116 29 3.6 1.4 0.2 ...,
+    retracted 7434 3614 1035 210 89 63 35 30 25 21 5.6 0.1): sampled at 400 Hz
+    the extended arm's modes (14-35 Hz, omega h <= 0.54) make a smooth signal
+    that a few taps extrapolate one step ahead within the noise, however many
+    modes it holds; the retracted response is the sharp servo/filter pulse
+    plus the 64.6 Hz ring-down (omega h = 1.0), which they do not.
+    """
+    plant_models = pytest.importorskip("plant_models")
+    needed = {}
+    for e in (0.0, 1.0):
+        p = plant_params(e, noise_std=0.0)
+        y = plant_models.simulate(p, MOVES[: 4 * MOVE], H)["y"]
+        level = detection_level() * plant_params(e).noise_std ** 2
+        ks = []
+        for step in (2 * MOVE, 3 * MOVE):  # an up-step and a down-step
+            rss = arx_losses(y, MOVES[: 4 * MOVE], step + np.arange(N_WINDOW), 16)
+            ks.append(1 + int(np.argmax(rss < level)))
+            assert rss[-1] < level  # ARX(16, 15) is exact (14 states + 2 delay samples)
+        needed[e] = max(ks)
+    assert needed[1.0] < needed[0.0]
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="paper Fig. 3 suggests more modes (a higher order) with the arm extended; on the "
-    "project's CMMPlant (first bending participation 1.167 from the tip-mass cantilever, "
-    "plant_models.beam) with the motion program's moves (u = 1 V for 1 s, 0 for 1 s, "
-    "noise_std 2 mV, bias 0) the F-test accepts a LOWER order extended than retracted, for "
-    "every seed tried (1-4): mean accepted order after the first move, n_max = 8: retracted "
-    "7.1-7.8, mid 4.7-5.1, extended 4.5-4.9 (median 8 / 4-5 / 3-4); n_max = 16: retracted "
-    "10.9-12.5, mid 5.4-7.3, extended 5.3-5.7 (median 10-11 / 4-5 / 3-4). With a 0.2 V PRBS "
-    "dither on a 1 V move (seed 1): 7.97 retracted, 7.96 extended. The accepted order is the "
-    "number of ARX parameters the sampled servo + delay + filter (+ modes) response needs at "
-    "the given SNR: extended, one lightly damped 14 Hz mode dominates and a low order fits it; "
-    "retracted, the short servo/filter pulse with a fractional delay needs many. Reported to "
-    "the lead.",
+    reason="paper Fig. 3: more modes in the band extended, and the plant has them (test above: 14 visible poles extended against 8 retracted, balanced truncation 15 against 10), but the on-line F-test with the paper's settings accepts a LOWER order extended. Mean accepted order in the move transients (0-0.4 s after each step, after the first move), seeds 1-4: n_max 8: retracted 7.92-7.99, mid 5.90-6.88, extended 6.27-7.08; n_max 16: retracted 10.5-12.3, mid 7.6-10.7, extended 8.0-8.9 (over all samples, the former metric, n_max 8: 7.1-7.8 / 4.7-5.1 / 4.5-4.9). The same ranking from the batch least-squares F-test on each 120-sample window after a step (n_max 8: retracted 8.0, extended 3.8-6.0) and from the controller's own pipeline (paper preset, increment model on du, estimation window, open loop: 7.70-7.77 retracted, 5.93-6.81 extended in the transients). Cause: the F-test ranks one-step prediction errors; sampled at 400 Hz the extended arm's modes (14-35 Hz, omega h <= 0.54) make a smooth response that ARX(5, 4) predicts within the noise (noise-free, 120 samples: RSS 3.6 noise variances), while the retracted servo/filter pulse and 64.6 Hz ring-down (omega h = 1.0) need ARX(11, 10) (test above). Not the cause: the noise (white at the sample rate, lag 1-5 autocorrelations below 0.012), the quiet segments (left out here), the fractional 3 ms delay (2.5 ms or 0: retracted 7.97 / 7.66). The ranking turns only at 10x the noise (20 mV: retracted 1.2, extended 4.4). Figures: benchmarks/order_vs_extension.py.",
 )
 def test_on_plant_extended_arm_gives_higher_order_than_retracted():
+    """Accepted order (paper settings) in the move transients: 0-0.4 s after each step.
+
+    Paper settings (lambda 0.99, N 120, confidence 0.99, N_f 3, n_init 2,
+    n_max 8) on the plant's u -> y data (noise 2 mV, bias 0); the first move
+    (start-up) is left out.  The quiet segments (0.4-1 s after a step: white
+    noise and, extended, the 14 Hz ring-down) are left out because there the
+    estimates are still those of the last transient: its energy, 7.4e4
+    (retracted) to 6.3e5 (extended) noise variances, outweighs the
+    forgetting's ~100 samples of noise for 660-880 samples at lambda 0.99,
+    so the F-test ranks how well each order's transient model predicts the
+    noise, not the plant's order (retracted quiet: 6.6-7.8 at n_max 8).
+    """
     plant_models = pytest.importorskip("plant_models")
-    # the motion program's moves as the controller sees them: 1 V for 1 s, 0 for 1 s
-    u = np.tile(np.r_[np.ones(400), np.zeros(400)], 6)
+    mask = transient_mask(len(MOVES))
     mean_order = {}
     for e in (0.0, 1.0):
-        params = plant_models.PlantParameters(arm_extension=e, seed=1, sensor_bias=0.0)
-        y = plant_models.simulate(params, u, 0.0025)["y"]
-        acc = run_orders(y, u, n_init=2)
-        mean_order[e] = acc[800:].mean()
+        y = plant_models.simulate(plant_params(e), MOVES, H)["y"]
+        acc = run_orders(y, MOVES, n_init=2)
+        mean_order[e] = acc[mask].mean()
     assert mean_order[1.0] > mean_order[0.0]
