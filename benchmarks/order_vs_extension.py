@@ -15,7 +15,8 @@ sensor bias, at arm extensions 0 (retracted), 0.5 and 1 (extended).
    0.3-0.4 s after each step (the order window then holds the transient
    only), in the quiet segments (0.4-1 s after a step), the F-test indication
    in the transients, and the batch least-squares F-test (same search from
-   order 1, same confidence) on each 120-sample window after a step.
+   order 1, same confidence) on each 120-sample window after a step;
+   1b: the mean accepted order in 0.1 s bins after a step.
 2. The controller's own pipeline: ``SupervisoryAdaptiveController`` with the
    ``paper`` preset (increment model on ``du``, estimation window 300
    samples, identifiability check), ``enable_control = False`` (open loop,
@@ -127,6 +128,29 @@ def table_online(seeds: list[int]) -> str:
                     f"{acc[late].mean():.2f} | {acc[quiet].mean():.2f} | {test[tr].mean():.2f} | "
                     f"{np.mean(bf):.1f} |"
                 )
+    return "\n".join(lines + [""])
+
+
+def table_profile(seeds: list[int]) -> str:
+    """Mean accepted order (over the seeds) in 0.1 s bins after each step, after the first move."""
+    T = len(MOVES)
+    t = np.arange(T)
+    phase, after = t % MOVE, t >= 2 * MOVE
+    bins = range(0, MOVE, 40)
+    lines = [
+        "## 1b. Accepted order against the time after a step (mean over the seeds, paper settings)",
+        "",
+        "| n_max | extension | " + " | ".join(f"{b * H:.1f}-{(b + 40) * H:.1f} s" for b in bins) + " |",
+        "| ---: | ---: | " + " | ".join("---:" for _ in bins) + " |",
+    ]
+    for n_max in (8, 16):
+        for e in EXTENSIONS:
+            rows = []
+            for seed in seeds:
+                y = plant_models.simulate(plant_params(e, seed), MOVES, H)["y"]
+                acc, _ = online_orders(y, n_max)
+                rows.append([acc[after & (phase >= b) & (phase < b + 40)].mean() for b in bins])
+            lines.append(f"| {n_max} | {e} | " + " | ".join(f"{v:.2f}" for v in np.mean(rows, axis=0)) + " |")
     return "\n".join(lines + [""])
 
 
@@ -251,6 +275,7 @@ def main() -> None:
     parts.append(table_noise())
     parts.append(table_plant())
     parts.append(table_online(args.seeds))
+    parts.append(table_profile(args.seeds))
     if not args.no_controller:
         parts.append(table_controller(args.seeds))
     if not args.no_counterfactuals:

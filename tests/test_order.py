@@ -458,7 +458,27 @@ def test_on_plant_one_step_prediction_needs_fewer_arx_parameters_extended():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="paper Fig. 3: more modes in the band extended, and the plant has them (test above: 14 visible poles extended against 8 retracted, balanced truncation 15 against 10), but the on-line F-test with the paper's settings accepts a LOWER order extended. Mean accepted order in the move transients (0-0.4 s after each step, after the first move), seeds 1-4: n_max 8: retracted 7.92-7.99, mid 5.90-6.88, extended 6.27-7.08; n_max 16: retracted 10.5-12.3, mid 7.6-10.7, extended 8.0-8.9 (over all samples, the former metric, n_max 8: 7.1-7.8 / 4.7-5.1 / 4.5-4.9). The same ranking from the batch least-squares F-test on each 120-sample window after a step (n_max 8: retracted 8.0, extended 3.8-6.0) and from the controller's own pipeline (paper preset, increment model on du, estimation window, open loop: 7.70-7.77 retracted, 5.93-6.81 extended in the transients). Cause: the F-test ranks one-step prediction errors; sampled at 400 Hz the extended arm's modes (14-35 Hz, omega h <= 0.54) make a smooth response that ARX(5, 4) predicts within the noise (noise-free, 120 samples: RSS 3.6 noise variances), while the retracted servo/filter pulse and 64.6 Hz ring-down (omega h = 1.0) need ARX(11, 10) (test above). Not the cause: the noise (white at the sample rate, lag 1-5 autocorrelations below 0.012), the quiet segments (left out here), the fractional 3 ms delay (2.5 ms or 0: retracted 7.97 / 7.66). The ranking turns only at 10x the noise (20 mV: retracted 1.2, extended 4.4). Figures: benchmarks/order_vs_extension.py.",
+    reason=(
+        "paper Fig. 3: more modes in the band extended, and the plant has them (test above: "
+        "14 visible poles extended against 8 retracted, balanced truncation 15 against 10), "
+        "but the on-line F-test with the paper's settings accepts a LOWER order extended. "
+        "Mean accepted order in the move transients (0-0.4 s after each step, after the first"
+        " move), seeds 1-4: n_max 8: retracted 7.92-7.99, mid 5.90-6.88, extended 6.27-7.08; "
+        "n_max 16: retracted 10.5-12.3, mid 7.6-10.7, extended 8.0-8.9 (over all samples, the"
+        " former metric, n_max 8: 7.1-7.8 / 4.7-5.1 / 4.5-4.9). The same ranking from the "
+        "batch least-squares F-test on each 120-sample window after a step (n_max 8: "
+        "retracted 8.0, extended 3.8-6.0) and from the controller's own pipeline (paper "
+        "preset, increment model on du, estimation window, open loop: 7.70-7.77 retracted, "
+        "5.94-6.80 extended in the transients). Cause: the F-test ranks one-step prediction "
+        "errors; sampled at 400 Hz the extended arm's modes (14-35 Hz, omega h <= 0.54) make "
+        "a smooth response that ARX(5, 4) predicts within the noise (noise-free, 120 samples:"
+        " RSS 3.6 noise variances), while the retracted servo/filter pulse and 64.6 Hz ring-"
+        "down (omega h = 1.0) need ARX(11, 10) (test above). Not the cause: the noise (white "
+        "at the sample rate, lag 1-5 autocorrelations below 0.012), the quiet segments (left "
+        "out here), the fractional 3 ms delay (2.5 ms or 0: retracted 7.97 / 7.66). The "
+        "ranking turns only at 10x the noise (20 mV: retracted 1.2, extended 4.4). Figures: "
+        "benchmarks/order_vs_extension.py."
+    ),
 )
 def test_on_plant_extended_arm_gives_higher_order_than_retracted():
     """Accepted order (paper settings) in the move transients: 0-0.4 s after each step.
