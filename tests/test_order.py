@@ -408,11 +408,11 @@ def test_sampled_plant_is_the_plant_simulation():
 def test_on_plant_extended_arm_has_more_visible_modes_than_retracted():
     """The plant carries the paper's premise (Fig. 3): more modes in the band extended.
 
-    Figures (noise 2 mV, level 9.6 noise variances over 120 samples):
-    visible poles of the step ring-down 8 retracted (servo 7.2 Hz damped,
-    filter, drive 30.8 Hz, arm 64.6 Hz; the 143-231 Hz arm modes carry < 1
-    noise variance), 14 extended (servo, filter, 14, 21.2, 26.5, 30.8,
-    34.2 Hz: 150386, 191, 757783, 8494, 3347, 1573, 1150 noise variances);
+    Figures (noise 2 mV, level 9.6 noise variances over 120 samples, ring-down
+    energies in noise variances): visible poles 8 retracted (servo 7.2 Hz
+    damped 70918, filter 449, drive 30.8 Hz 1566, arm 64.6 Hz 5705; the
+    143-231 Hz arm modes 0.7 and below), 14 extended (servo 180972, filter
+    1411, arm 14, 21.2, 26.5, 34.2 Hz 771586, 8556, 3354, 1144, drive 1566);
     balanced-truncation order within the noise 10 retracted, 15 extended.
     """
     pytest.importorskip("plant_models")
