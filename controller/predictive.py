@@ -104,6 +104,12 @@ def _finite_scalar(name: str, value: Any) -> float:
     return v
 
 
+def _frozen(a: FloatArray) -> FloatArray:
+    """``a`` made read-only (shared arrays that must never be modified in place)."""
+    a.flags.writeable = False
+    return a
+
+
 def _check_ss(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
     A = np.array(A, dtype=float, copy=True)
     if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
@@ -318,6 +324,10 @@ class KalmanFilter:
         self.innovation = 0.0
         self.innovation_var = 0.0
         self._tmp = np.empty((n, n))
+        # read-only P matrices of the dead-beat path, shared instead of reallocated
+        # every sample (P is always replaced, never modified in place)
+        self._P0 = _frozen(np.zeros((n, n)))
+        self._Pq = self._P0
         self._c_is_e1 = False
         self._classify_P()
 
@@ -366,11 +376,17 @@ class KalmanFilter:
         Q = np.zeros((n, n))
         Q[0, 0] = noise_var
         self.Q = Q
+        self._Pq = _frozen(Q.copy())
         self.R = meas_var
         self._c_is_e1 = bool(C[0] == 1.0 and not np.any(C[1:]))
         self._q00 = noise_var
         self.has_model = True
         self._classify_P()
+
+    @property
+    def c_is_e1(self) -> bool:
+        """True if ``C = e_1`` exactly (the observer form of :func:`arx_to_observer_ss`)."""
+        return self._c_is_e1
 
     def reset_covariance(self, p_s: float) -> None:
         """``P = p_s * I`` (paper 3.2, on an abrupt change); ``p_s > 0``."""
@@ -416,12 +432,13 @@ class KalmanFilter:
             x[0] += kk * e
             self.x = x
             p_new = p00 - kk * p00
-            P = np.zeros((self.n, self.n))
             if p_new == 0.0:
+                self.P = self._P0
                 self._p_zero, self._p_e1 = True, False
             else:
+                P = np.zeros((self.n, self.n))
                 P[0, 0] = p_new
-            self.P = P
+                self.P = P
             return e
         if self._c_is_e1:
             pc = P[:, 0].copy()
@@ -458,9 +475,7 @@ class KalmanFilter:
         self.x = self.A @ self.x + self.B * float(u)
         if self._p_zero:
             # A 0 A^T + Q = Q exactly (dead-beat steady state)
-            P = np.zeros((self.n, self.n))
-            P[0, 0] = self._q00
-            self.P = P
+            self.P = self._Pq
             self._p_zero, self._p_e1 = False, self._c_is_e1
             return
         np.dot(self.A, self.P, out=self._tmp)
@@ -517,8 +532,12 @@ class KalmanFilter:
             x[1:] = (np.correlate(self.A[1:, 0], yw, "full")[n - 2:]
                      + np.correlate(self.B[1:], uw, "full")[n - 2:])
         self.x = x
-        self.P = np.zeros((n, n)) if p_reset is None else p_reset * np.eye(n)
-        self._classify_P()
+        if p_reset is None:
+            self.P = self._P0
+            self._p_zero, self._p_e1 = True, False
+        else:
+            self.P = p_reset * np.eye(n)
+            self._classify_P()
 
     def get_state(self) -> dict[str, Any]:
         """Complete state (copies), for a bit-exact :meth:`set_state`."""

@@ -231,8 +231,10 @@ class SupervisoryAdaptiveController:
         self._streak_dir = 0
         self._streak_count = 0
         self._streak_target = p.n_init
-        self._a = np.zeros(p.n_max)
+        self._a = np.zeros(p.n_max)   # read-only, replaced (not modified) on a model change
         self._b = np.zeros(p.n_max)
+        self._a.flags.writeable = False
+        self._b.flags.writeable = False
         self._model_ok = False       # the model in use passed the stability check
         self._model_validated = False  # the model in use has been in control (mode 1)
         # transient-mode bookkeeping
@@ -319,10 +321,15 @@ class SupervisoryAdaptiveController:
         p = self.params
         self._since_model = 0
         self._order = order
-        self._a[:] = 0.0
-        self._b[:] = 0.0
-        self._a[:order] = a
-        self._b[:order] = b
+        # new read-only arrays (never modified in place): step() returns them
+        # without a copy, and an output kept from an earlier step stays valid
+        a_new = np.zeros(p.n_max)
+        b_new = np.zeros(p.n_max)
+        a_new[:order] = a
+        b_new[:order] = b
+        a_new.flags.writeable = False
+        b_new.flags.writeable = False
+        self._a, self._b = a_new, b_new
         if p.increment_model:
             # A(q) y = B'(q) (1 - q^-1) u : order k + 1, a padded with 0
             a_u = np.concatenate((a, [0.0]))
@@ -513,7 +520,9 @@ class SupervisoryAdaptiveController:
         -------
         dict
             See :data:`OUTPUT_NAMES` and the module docstring (shapes, units).
-            ``u`` is applied over the next sample interval.
+            ``u`` is applied over the next sample interval.  The arrays ``a``
+            and ``b`` are read-only snapshots of the model in use (a new
+            array when the model changes), ``loss`` a fresh copy.
 
         Raises
         ------
@@ -744,9 +753,14 @@ class SupervisoryAdaptiveController:
 
         # two-step prediction yhat(t+2|t) with u(t+1) = u(t); energies of the transient test
         e2 = yc - self._pred[0]           # y(t) - yhat(t|t-2)
-        kfA, kfB, kfC = self.kf.A, self.kf.B, self.kf.C
+        kf = self.kf
+        kfA, kfB = kf.A, kf.B
         x1 = kfA @ x + kfB * u
-        y2 = float(kfC @ (kfA @ x1 + kfB * u))
+        if kf.c_is_e1:
+            # C = e_1 (observer form): C (A x1 + B u) is its first entry
+            y2 = float(kfA[0] @ x1) + float(kfB[0]) * u
+        else:
+            y2 = float(kf.C @ (kfA @ x1 + kfB * u))
         self._pred[0] = self._pred[1]
         self._pred[1] = y2
         g = 1.0 / _TEST_MEMORY
@@ -797,7 +811,7 @@ class SupervisoryAdaptiveController:
         return {
             "u": u, "u_s": u_s, "u_c": u_c,
             "order": self._order, "order_test": self.order_sel.order_test,
-            "a": self._a.copy(), "b": self._b.copy(), "loss": self.order_sel.window_losses,
+            "a": self._a, "b": self._b, "loss": self.order_sel.window_losses,
             "residual": res, "y_pred2": y2 + self._noise_mean, "noise_mean": self._noise_mean,
             "identifiable": bool(self._identifiable), "estimating": bool(self._estimating),
             "abrupt_change": bool(abrupt), "variance_ratio": float(self.var_det.statistic),
@@ -891,6 +905,8 @@ class SupervisoryAdaptiveController:
             raise ValueError(f"state a/b must have shape ({params.n_max},), got {a.shape}, {b.shape}")
         new._a = a.copy()
         new._b = b.copy()
+        new._a.flags.writeable = False
+        new._b.flags.writeable = False
         new._est_saved = copy.deepcopy(state["est_saved"])
         new._pre_event = copy.deepcopy(state["pre_event"])
         qb = np.asarray(state["q_buf"], dtype=float)
