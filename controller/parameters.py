@@ -63,7 +63,22 @@ Presets
       equal (4: p2p 75.3%, 5: 75.2%); 3 is kept (the previous study's value,
       the most feedback that never diverged).  Np 15/25, Nu 3/8,
       model_interval 4, kalman_reset 10, transient_min_samples 20: within
-      0.5 points of every figure.  Without shaping
+      0.5 points of every figure.
+    * ``model_interval = 32``: while estimating, the law and the Kalman model
+      are rebuilt every 32 samples (80 ms; at once on a move event or an
+      order change).  The estimate converges within the window, so the
+      rebuild rate hardly matters (seeds 0-3 cold/warm, worst run: 8, 16 and
+      32 within 0.4 points of every Table 2 figure: extended mean J 95.0%,
+      p2p 75.5 / 75.4 / 75.4%, settling 90.8 / 90.4 / 90.8%; mid settling
+      80.8 / 81.2 / 81.2%), while a rebuild costs ~100 us: 8 -> 32 takes the
+      controller's mean step at n_max 8 from 41.0 to 32.4 us.  Faults over
+      seeds 0-11 (``benchmarks/faults_seeds.py``): worst abs(J/J_ref - 1)
+      after 2 s at 8 / 16 / 32: stuck 11.3 / 11.4 / 4.3%, saturation 10.1 /
+      35.1 / 3.7%, arm switch 20.0 / 16.5 / 18.1%, bias step 19.6 / 15.3 /
+      21.8% (each configuration misses the two-sided band once, always with
+      J *below* the reference; for 16 and 32 at an event where the
+      fault-free run itself has an outlier, J 1.64 / 1.33 times its median
+      over the other cycles).  Without shaping
       (control only) 0.3-1 give 1-5 points more J at mid/extended but do
       not reach the p2p target either (the first acceleration peak of a step
       is beyond any feedback's reach, one sample of computation delay plus
@@ -148,9 +163,11 @@ Presets
     N = 120, confidence 0.99, N_f = 3, n_max = 8, n_init = 2,
     N_1 = N_2 = 50, F_alpha = 2.73, Delta = 0.1, a_s = 0.95), with the
     paper's single-move law (eq. 10), an absolute control weight and eq. (15)
-    alone (``shaping_samples = 1``).  Everything the paper does not specify
-    keeps the project default (increment model, estimation window, direction
-    memory, correction limit).
+    alone (``shaping_samples = 1``), and the newest estimate in use every
+    sample (``model_interval = 1``; with 8, the former value: mean J 0.2 /
+    4.3 / -12.1% against 0.3 / 4.5 / -12.4%, seed 0 warm).  Everything the
+    paper does not specify keeps the project default (increment model,
+    estimation window, direction memory, correction limit).
 
 Examples
 --------
@@ -371,7 +388,7 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("transient_error_ratio", float, 0.5, 0.0, None, "",
        "transient ends when the windowed 2-step prediction error energy is below "
        "this fraction of the output energy", min_inclusive=False),
-    _S("model_interval", int, 8, 1, 100000, "sample",
+    _S("model_interval", int, 32, 1, 100000, "sample",
        "while estimating, the model in use (law, Kalman model) is renewed every this many "
        "samples, and at once on an order change or a move event"),
     _S("correction_limit", float, 0.5, 0.0, None, "V",
@@ -568,6 +585,7 @@ _PAPER_VALUES: dict[str, Any] = dict(
     order_persistence_down=3,  # the paper's N_f in both directions
     control_horizon=1,       # eq. (10): one control move
     relative_weight=False,   # R in eq. (9) is absolute
+    model_interval=1,        # Table 1 and eq. (10) every sample: the newest estimate in use
 )
 
 #: Named parameter sets.
