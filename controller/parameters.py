@@ -78,7 +78,12 @@ Presets
       21.8% (each configuration misses the two-sided band once, always with
       J *below* the reference; for 16 and 32 at an event where the
       fault-free run itself has an outlier, J 1.64 / 1.33 times its median
-      over the other cycles).  Without shaping
+      over the other cycles).  Off-nominal plants (arm modes x0.85 / x1.15,
+      mid and extended, seeds 0-3 cold/warm, worst run), 8 vs 32: mean J
+      91.3 / 91.2, 94.5 / 94.7, 86.5 / 86.5, 94.3 / 94.1%; p2p equal within
+      0.1 point (70.5-77.9%); settling equal except extended x1.15 (80.3 vs
+      71.2%); motion delay at most 75 vs 68 ms.  16 is not in between: one
+      x0.85 extended run (seed 0, warm) falls to p2p 34% and 120 ms delay.  Without shaping
       (control only) 0.3-1 give 1-5 points more J at mid/extended but do
       not reach the p2p target either (the first acceleration peak of a step
       is beyond any feedback's reach, one sample of computation delay plus
