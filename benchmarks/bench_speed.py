@@ -21,7 +21,7 @@ samples at 400 Hz), extended arm (``CMMPlant_extended``), plant seed 1:
 4. **plant FMU doStep in fmpy**: ``setReal(u)`` + ``doStep`` +
    ``getReal(y, velocity, position)``, fed with the closed-loop ``u``;
 5. **closed loop**: both FMUs under the fmpy master
-   :func:`scenarios.cosim.closed_loop` (gauss-seidel, recording ``u_s``,
+   :func:`scenarios.cosim.closed_loop` (the contract's Jacobi exchange, its default; recording ``u_s``,
    ``u_c``, ``mode`` as :func:`scenarios.cosim.run_controlled` does), the
    whole run timed (wall clock and process CPU time) and divided by the
    number of samples.
