@@ -83,7 +83,21 @@ Presets
       91.3 / 91.2, 94.5 / 94.7, 86.5 / 86.5, 94.3 / 94.1%; p2p equal within
       0.1 point (70.5-77.9%); settling equal except extended x1.15 (80.3 vs
       71.2%); motion delay at most 75 vs 68 ms.  16 is not in between: one
-      x0.85 extended run (seed 0, warm) falls to p2p 34% and 120 ms delay.  Without shaping
+      x0.85 extended run (seed 0, warm) falls to p2p 34% and 120 ms delay.
+    * ``transient_noise_ratio = 2``: a residual alarm in a quiet phase (a
+      false alarm: no plant change) used to hold the correction off for the
+      full ``transient_max_samples`` (1 s), because on noise alone the
+      ratio test cannot pass; the event after it then showed J up to 1.33 /
+      1.64 / 1.75 times its median over the other cycles (fault-free runs of
+      ``benchmarks/faults_seeds.py``, model_interval 32 / 16 / 8).  With the
+      noise-floor test (2-step error energy below 2 (1 + a_1^2) sigma^2)
+      such a transient ends after ``transient_min_samples``: over seeds
+      0-11 the largest cycle-to-cycle J deviation of the fault-free runs
+      falls from 33.2% to 12.8%, and every fault run is within the
+      two-sided 20% band (bias step worst 21.8% -> 10.8%, arm switch 18.1
+      -> 18.2%).  Table 2 (seeds 0-3 cold/warm, nominal and x0.85 / x1.15
+      arm modes) is unchanged: two-cycle runs hold no such alarm; the 1-hour
+      run's J last/first 0.80% (0.85% without).  Without shaping
       (control only) 0.3-1 give 1-5 points more J at mid/extended but do
       not reach the p2p target either (the first acceleration peak of a step
       is beyond any feedback's reach, one sample of computation delay plus
@@ -393,6 +407,10 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("transient_error_ratio", float, 0.5, 0.0, None, "",
        "transient ends when the windowed 2-step prediction error energy is below "
        "this fraction of the output energy", min_inclusive=False),
+    _S("transient_noise_ratio", float, 2.0, 0.0, None, "",
+       "transient also ends when that energy is below this multiple of the noise floor "
+       "(1 + a_1^2) sigma^2, sigma^2 = the residual variance when the transient began "
+       "(0 = off)"),
     _S("model_interval", int, 32, 1, 100000, "sample",
        "while estimating, the model in use (law, Kalman model) is renewed every this many "
        "samples, and at once on an order change or a move event"),
@@ -478,6 +496,7 @@ class ControllerParameters:
     transient_min_samples: int = _default("transient_min_samples")
     transient_max_samples: int = _default("transient_max_samples")
     transient_error_ratio: float = _default("transient_error_ratio")
+    transient_noise_ratio: float = _default("transient_noise_ratio")
     model_interval: int = _default("model_interval")
     correction_limit: float = _default("correction_limit")
     correction_run: int = _default("correction_run")

@@ -96,7 +96,12 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
      prediction error ``y_c(t) - yhat(t|t-2)`` is below
      ``transient_error_ratio`` times that of ``y_c`` (on noise alone the
      ratio is above 1, so the test needs a model that predicts the
-     vibration), and (c) the closed loop of model and law is stable with
+     vibration) or, when the transient began in mode 1, below
+     ``transient_noise_ratio`` times the noise floor ``(1 + a_1^2) sigma^2``
+     of an adequate model's two-step error ``e(t) - a_1 e(t-1)`` (``sigma^2``:
+     the residual variance when the transient began; this ends the
+     transient of a false alarm in a quiet phase, where the ratio test
+     cannot pass), and (c) the closed loop of model and law is stable with
      margin ``stability_margin``; or after ``transient_max_samples`` samples
      if (c) holds.
    * stability check: each time the law is rebuilt, the eigenvalues of
@@ -246,6 +251,7 @@ class SupervisoryAdaptiveController:
         self._res_var = 0.0          # EW variance of the residual (CUSUM scale)
         self._res_count = 0
         self._abrupt = False
+        self._tr_floor = 0.0         # residual variance when the transient began (V^2)
         self._shape_buf = [0.0] * p.shaping_samples   # u_ref history of the pre-filter
         self._shape_pos = 0
         self._shape_sum = 0.0
@@ -386,6 +392,9 @@ class SupervisoryAdaptiveController:
 
     def _enter_transient(self) -> None:
         if self.params.supervise_transient:
+            if self._mode == 1:
+                # the noise floor of the end test: the residual variance so far
+                self._tr_floor = self._res_var
             self._mode = 0
             self._since_change = 0
             self._e2 = 0.0
@@ -776,6 +785,12 @@ class SupervisoryAdaptiveController:
                 self._mode = 1
             elif self._model_ok and self._since_change >= p.transient_min_samples:
                 good = self._ey > 0.0 and self._e2 < p.transient_error_ratio * self._ey
+                if not good and p.transient_noise_ratio > 0.0 and self._tr_floor > 0.0:
+                    # on data near the noise floor the ratio test cannot pass; the
+                    # model is adequate when its 2-step error e(t) - a_1 e(t-1) is
+                    # at the noise level: E e2 = (1 + a_1^2) sigma^2
+                    a1 = float(self._a[0])
+                    good = self._e2 < p.transient_noise_ratio * (1.0 + a1 * a1) * self._tr_floor
                 if good or (p.transient_max_samples and self._since_change >= p.transient_max_samples):
                     self._mode = 1
         elif not self._model_ok and p.supervise_transient:
@@ -823,7 +838,7 @@ class SupervisoryAdaptiveController:
     _SCALARS: tuple[str, ...] = (
         "_t", "_u_prev", "_u_ref_prev", "_dir_prev", "_since_event", "_estimating",
         "_identifiable", "_dir_key", "_order", "_model_ok", "_model_validated", "_mode",
-        "_since_change", "_e2", "_ey", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_ident_stale", "_acc_order", "_streak_dir", "_streak_count",
+        "_since_change", "_e2", "_ey", "_tr_floor", "_res_var", "_res_count", "_abrupt", "_sat_run", "_since_model", "_ident_stale", "_acc_order", "_streak_dir", "_streak_count",
         "_streak_target", "_shape_pos", "_shape_sum", "_shape_count",
         "_noise_mean", "_residual", "_u_s", "_u_c",
         "_y_raw_prev", "_same_run", "_stuck", "_stuck_hold", "_stuck_resume",

@@ -568,3 +568,63 @@ def test_mean_step_detector_inert_without_a_step():
     for a, b in zip(rows_on, rows_off):
         for key in OUTPUT_NAMES:
             assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
+
+
+# ------------------------------------------------ transient end on the noise floor
+def test_two_step_error_of_an_adequate_arx_model_is_one_plus_a1_squared_sigma2():
+    """The reference of the noise-floor end test: for y(t) = -a_1 y(t-1) - a_2 y(t-2)
+    + e(t) the two-step predictor's error is e(t) - a_1 e(t-1), variance
+    (1 + a_1^2) sigma^2; computed here with the controller's own Kalman filter and
+    two-step prediction (observer form, dead-beat state) on simulated data."""
+    from controller.predictive import KalmanFilter, arx_to_observer_ss
+
+    a = np.array([-1.6, 0.81])
+    sigma = 0.01
+    rng = np.random.default_rng(5)
+    n = 40000
+    e = sigma * rng.standard_normal(n)
+    y = np.zeros(n)
+    for t in range(2, n):
+        y[t] = -a[0] * y[t - 1] - a[1] * y[t - 2] + e[t]
+    A, B, C = arx_to_observer_ss(a, np.zeros(2))
+    kf = KalmanFilter(2, p_init=1.0)
+    kf.set_model(A, B, C, noise_var=sigma ** 2)
+    pred = np.full(n, np.nan)
+    for t in range(n):
+        kf.update(y[t])
+        if t + 2 < n:
+            pred[t + 2] = float(C @ (A @ (A @ kf.x)))
+        kf.predict(0.0)
+    err = (y - pred)[100:]
+    expected = (1 + a[0] ** 2) * sigma ** 2
+    # chi-square: relative standard error of a variance estimate ~ sqrt(2 / n)
+    assert abs(np.mean(err ** 2) / expected - 1) < 5 * np.sqrt(2 / len(err)) * 2
+
+
+
+
+def test_transient_after_a_false_alarm_ends_on_the_noise_floor():
+    """No plant change: a transient entered in a quiet phase ends after the minimum
+    length with the noise-floor test (ratio 2) but only at transient_max_samples
+    without it (on noise the ratio test cannot pass: its energy ratio is > 1)."""
+    ends = {}
+    for ratio in (0.0, 2.0):
+        prog = MotionProgram.standard()
+        params = PRESETS["default"].replace(transient_noise_ratio=ratio)
+        sac = SupervisoryAdaptiveController(params)
+        # retracted: the stop's vibration has died out after 0.25 s (noise only)
+        plant = CMMPlant(PlantParameters(arm_extension=ARM["retracted"], seed=2))
+        k0 = int(prog.events["stop(+X)"]) + 100
+        rows, out = _drive(sac, plant, prog, 0, k0, plant.outputs())
+        assert rows[-1]["mode"] == 1 and sac._model_validated
+        floor = sac._res_var
+        sac._enter_transient()          # what a residual alarm does (paper 3.2)
+        assert sac._tr_floor == floor
+        rows, out = _drive(sac, plant, prog, k0, int(prog.events["start(-X)"]), out)
+        modes = np.array([r["mode"] for r in rows])
+        assert modes[0] == 0
+        first = int(np.argmax(modes == 1))
+        assert modes[first:].min() == 1
+        ends[ratio] = first + 1         # the transient's length in samples (its counter)
+    assert ends[0.0] == params.transient_max_samples
+    assert params.transient_min_samples <= ends[2.0] < 2 * params.transient_min_samples
