@@ -597,8 +597,12 @@ def test_two_step_error_of_an_adequate_arx_model_is_one_plus_a1_squared_sigma2()
         kf.predict(0.0)
     err = (y - pred)[100:]
     expected = (1 + a[0] ** 2) * sigma ** 2
-    # chi-square: relative standard error of a variance estimate ~ sqrt(2 / n)
-    assert abs(np.mean(err ** 2) / expected - 1) < 5 * np.sqrt(2 / len(err)) * 2
+    # err = e(t) - a_1 e(t-1) is MA(1): its squares are correlated at lag 1, so the
+    # variance estimate's relative standard error is sqrt(2 (1 + 2 rho_1^2) / n),
+    # rho_1 = -a_1 / (1 + a_1^2); the test allows 5 of them (about 4%)
+    rho = -a[0] / (1 + a[0] ** 2)
+    se = np.sqrt(2 * (1 + 2 * rho ** 2) / len(err))
+    assert abs(np.mean(err ** 2) / expected - 1) < 5 * se
 
 
 
