@@ -1,6 +1,6 @@
 """Accepted model order against the arm extension (issue 3, last item).
 
-Run: ``/work/venv/bin/python benchmarks/order_vs_extension.py [--seeds 1 2 3 4]
+Run: ``python benchmarks/order_vs_extension.py [--seeds 1 2 3 4]
 [--no-controller] [--no-counterfactuals]``.  Prints Markdown tables.
 
 Input: the motion program's moves as the controller sees them, ``u`` = 1 V for
