@@ -1,6 +1,6 @@
 """Per-sample cost of the predictive-control and change-detection blocks (n = 8).
 
-Run: ``/work/venv/bin/python benchmarks/bench_blocks.py``.  Prints microseconds per call
+Run: ``python benchmarks/bench_blocks.py``.  Prints microseconds per call
 (best of 5 repeats of timeit).  The whole controller step budget is 50 us at n_max = 8.
 """
 

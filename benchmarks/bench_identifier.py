@@ -1,6 +1,6 @@
 """Benchmark and long-run checks of the on-line DDS identifier and the order selector.
 
-Run: ``/work/venv/bin/python benchmarks/bench_identifier.py [--quick]``.
+Run: ``python benchmarks/bench_identifier.py [--quick]``.
 Writes ``results/bench_identifier.md`` and prints it.  Sections:
 
 1. Per-sample cost of what the controller needs every sample (update, all
