@@ -166,7 +166,7 @@ OUTPUT_NAMES: tuple[str, ...] = (
 #: Outputs that are arrays of length ``n_max``.
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 
-_STATE_VERSION = "SupervisoryAdaptiveController-state-2"
+_STATE_VERSION = "SupervisoryAdaptiveController-state-3"   # 3: + tr_floor, transient_noise_ratio
 #: Memory (samples) of the energies of the transient-end test.
 _TEST_MEMORY = 32.0
 #: Samples of the residual standard deviation estimate used by the CUSUM scale.
