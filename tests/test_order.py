@@ -350,7 +350,9 @@ def balanced_truncation_order(params, window: int = N_WINDOW, level: float | Non
     ``scipy.linalg.solve_discrete_lyapunov``); the order r is accepted when,
     after both steps of one cycle of MOVES (up and down), the error energy of
     the reduced model over the first ``window`` samples is below ``level``
-    noise variances (default :func:`detection_level`).
+    noise variances (default :func:`detection_level`).  Written out because
+    python-control 0.10's ``hsvd`` is not implemented in discrete time and its
+    ``balred`` needs slycot, which is not a dependency of the project.
     """
     import scipy.linalg
 
