@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 from scipy.optimize import brentq
 
+from .identification import check_finite
+
 __all__ = [
     "VarianceChangeDetector",
     "Cusum",
@@ -34,16 +36,6 @@ def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
-
-
-def _finite(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite real number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v}")
-    return v
 
 
 # ---------------------------------------------------------------------------
@@ -91,10 +83,10 @@ class VarianceChangeDetector:
                  recompute_every: int | None = None) -> None:
         self.n1 = _positive_int("n1", n1)
         self.n2 = _positive_int("n2", n2)
-        self.f_alpha = _finite("f_alpha", f_alpha)
+        self.f_alpha = check_finite("f_alpha", f_alpha)
         if self.f_alpha <= 0.0:
             raise ValueError(f"f_alpha must be > 0, got {f_alpha}")
-        self.var_floor = _finite("var_floor", var_floor)
+        self.var_floor = check_finite("var_floor", var_floor)
         if self.var_floor <= 0.0:
             raise ValueError(f"var_floor must be > 0, got {var_floor}")
         self._len = self.n1 + self.n2 + 2
@@ -279,10 +271,10 @@ class Cusum:
     """
 
     def __init__(self, delta: float = 0.1, h: float = CUSUM_H_DEFAULT, scale: float = 1.0) -> None:
-        self.delta = _finite("delta", delta)
+        self.delta = check_finite("delta", delta)
         if self.delta <= 0.0:
             raise ValueError(f"delta must be > 0, got {delta}")
-        self.h = _finite("h", h)
+        self.h = check_finite("h", h)
         if self.h <= 0.0:
             raise ValueError(f"h must be > 0, got {h}")
         self.b = self.delta / 2.0
@@ -292,7 +284,7 @@ class Cusum:
 
     def set_scale(self, scale: float) -> None:
         """Set the residual standard deviation used to standardise (> 0)."""
-        s = _finite("scale", scale)
+        s = check_finite("scale", scale)
         if s <= 0.0:
             raise ValueError(f"scale must be > 0, got {scale}")
         self.scale = s
@@ -410,14 +402,14 @@ class ReferenceSmoother:
     """
 
     def __init__(self, a_s: float = 0.95, u0: float = 0.0) -> None:
-        self.a_s = _finite("a_s", a_s)
+        self.a_s = check_finite("a_s", a_s)
         if not 0.0 < self.a_s <= 1.0:
             raise ValueError(f"a_s must be in (0, 1], got {a_s}")
-        self.u_s = _finite("u0", u0)
+        self.u_s = check_finite("u0", u0)
 
     def reset(self, u0: float = 0.0) -> None:
         """``u_s = u0``."""
-        self.u_s = _finite("u0", u0)
+        self.u_s = check_finite("u0", u0)
 
     def update(self, u_ref: float) -> float:
         """Add ``u_ref(k)`` (V); return ``u_s(k)`` (V)."""

@@ -66,6 +66,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.lapack import dgeev as _dgeev
 
+from .identification import check_finite
+
 __all__ = [
     "arx_to_observer_ss",
     "predict_outputs",
@@ -92,16 +94,6 @@ def _finite_vector(name: str, value: ArrayLike, length: int | None = None) -> Fl
     if not _all_finite(arr):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
-
-
-def _finite_scalar(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite real number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v}")
-    return v
 
 
 def _frozen(a: FloatArray) -> FloatArray:
@@ -302,7 +294,7 @@ class KalmanFilter:
     def __init__(self, n: int, p_init: float = 1.0) -> None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"n must be an integer >= 1, got {n!r}")
-        p_init = _finite_scalar("p_init", p_init)
+        p_init = check_finite("p_init", p_init)
         if p_init <= 0.0:
             raise ValueError(f"p_init must be > 0, got {p_init}")
         self._p_init = p_init
@@ -360,8 +352,8 @@ class KalmanFilter:
         call :meth:`rebuild_from_history`).
         """
         A, B, C = _check_ss(A, B, C)
-        noise_var = _finite_scalar("noise_var", noise_var)
-        meas_var = _finite_scalar("meas_var", meas_var)
+        noise_var = check_finite("noise_var", noise_var)
+        meas_var = check_finite("meas_var", meas_var)
         if noise_var <= 0.0:
             raise ValueError(f"noise_var must be > 0, got {noise_var}")
         if meas_var < 0.0:
@@ -390,7 +382,7 @@ class KalmanFilter:
 
     def reset_covariance(self, p_s: float) -> None:
         """``P = p_s * I`` (paper 3.2, on an abrupt change); ``p_s > 0``."""
-        p_s = _finite_scalar("p_s", p_s)
+        p_s = check_finite("p_s", p_s)
         if p_s <= 0.0:
             raise ValueError(f"p_s must be > 0, got {p_s}")
         self.P = p_s * np.eye(self.n)
@@ -520,7 +512,7 @@ class KalmanFilter:
         if u.shape[0] < n - 1:
             raise ValueError(f"u_hist must hold at least n-1={n - 1} samples, got {u.shape[0]}")
         if p_reset is not None:
-            p_reset = _finite_scalar("p_reset", p_reset)
+            p_reset = check_finite("p_reset", p_reset)
             if p_reset < 0.0:
                 raise ValueError(f"p_reset must be >= 0, got {p_reset}")
         x = np.empty(n)
@@ -612,7 +604,7 @@ class PredictiveLaw:
                  control_horizon: int = 1, relative_weight: bool = False) -> None:
         A, B, C = _check_ss(A, B, C)
         Np, Nu = _check_horizons(horizon, control_horizon)
-        weight = _finite_scalar("weight", weight)
+        weight = check_finite("weight", weight)
         if weight < 0.0:
             raise ValueError(f"weight must be >= 0, got {weight}")
         self.A, self.B, self.C = A, B, C
@@ -659,7 +651,7 @@ class PredictiveLaw:
     def control_sequence(self, x_hat: ArrayLike, u_s: float) -> FloatArray:
         """All ``Nu`` optimal moves (for analysis; the law applies the first)."""
         x = _finite_vector("x_hat", x_hat, self.A.shape[0])
-        u_s = _finite_scalar("u_s", u_s)
+        u_s = check_finite("u_s", u_s)
         f = self.Phi @ x + self.Gamma * u_s
         if not np.any(self.G):
             return np.zeros(self.control_horizon)
@@ -677,7 +669,7 @@ class PredictiveLaw:
 
     def is_stable(self, margin: float = 1.0) -> bool:
         """True if all closed-loop poles satisfy ``|p| < margin`` (``margin > 0``)."""
-        margin = _finite_scalar("margin", margin)
+        margin = check_finite("margin", margin)
         if margin <= 0.0:
             raise ValueError(f"margin must be > 0, got {margin}")
         return bool(np.max(np.abs(self.closed_loop_poles())) < margin)

@@ -78,7 +78,7 @@ import control
 import numpy as np
 import scipy.linalg
 
-from .parameters import PlantParameters, STANDARD_GRAVITY, _check_extension
+from .parameters import PlantParameters, STANDARD_GRAVITY, _check_extension, _finite
 
 __all__ = [
     "CMMPlant",
@@ -251,16 +251,6 @@ def linear_model(params: PlantParameters, direction: int = +1) -> control.StateS
     return control.ss(A[1:, 1:], B[1:], C[:, 1:], np.zeros((1, 1)))
 
 
-def _check_real(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
 class CMMPlant:
     """Simulated CMM X axis with its horizontal arm (see the module docstring).
 
@@ -364,9 +354,9 @@ class CMMPlant:
             Outputs at ``t + h`` (with the next noise sample).
         """
         if type(u) is not float or not math.isfinite(u):
-            u = _check_real("u", u)
+            u = _finite("u", u)
         if type(h) is not float:
-            h = _check_real("h", h)
+            h = _finite("h", h)
         if not (h > 0.0 and math.isfinite(h)):
             raise ValueError(f"h must be finite and > 0 s, got {h!r}")
         # the command arrives at the servo after the transport delay
