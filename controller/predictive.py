@@ -375,11 +375,6 @@ class KalmanFilter:
         self.has_model = True
         self._classify_P()
 
-    @property
-    def c_is_e1(self) -> bool:
-        """True if ``C = e_1`` exactly (the observer form of :func:`arx_to_observer_ss`)."""
-        return self._c_is_e1
-
     def reset_covariance(self, p_s: float) -> None:
         """``P = p_s * I`` (paper 3.2, on an abrupt change); ``p_s > 0``."""
         p_s = check_finite("p_s", p_s)
