@@ -17,6 +17,23 @@ def fmu_dir(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def sac_dist(fmu_dir, tmp_path_factory) -> Path:
+    """FMUs whose controller capacity holds the defaults' n_max (built once if
+    ``fmu_dir``'s does not: the scenario tests run the project defaults)."""
+    from controller import ControllerParameters
+    from scenarios.cosim import controller_capacity
+
+    need = ControllerParameters.preset("default").n_max
+    if controller_capacity(fmu_dir) >= need:
+        return fmu_dir
+    from fmu_src.build import build_all
+
+    out = tmp_path_factory.mktemp(f"dist_n{need}")
+    build_all(out, n_max=need)
+    return out
+
+
+@pytest.fixture(scope="session")
 def ecos_cli(tmp_path_factory) -> Path:
     """An executable copy of the ``ecos`` command line shipped by ecospy.
 

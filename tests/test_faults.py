@@ -27,22 +27,6 @@ from scenarios.metrics import performance_index
 
 
 @pytest.fixture(scope="module")
-def sac_dist(fmu_dir, tmp_path_factory) -> Path:
-    """FMUs whose controller capacity holds the defaults' n_max (built if fmu_dir's does not)."""
-    from controller import ControllerParameters
-    from scenarios.cosim import controller_capacity
-
-    need = ControllerParameters.preset("default").n_max
-    if controller_capacity(fmu_dir) >= need:
-        return fmu_dir
-    from fmu_src.build import build_all
-
-    out = tmp_path_factory.mktemp(f"dist_n{need}")
-    build_all(out, n_max=need)
-    return out
-
-
-@pytest.fixture(scope="module")
 def short_run(sac_dist, tmp_path_factory):
     from fmu_src.cli import main
 
