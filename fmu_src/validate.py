@@ -34,7 +34,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -125,7 +125,29 @@ class _Logs:
         self.messages: list = []
 
 
-def _fmpy_instance(path: Path, unzipdir: str, md: Any, name: str, logs: _Logs):
+def instantiate_logged(md: Any, unzipdir: str, name: str,
+                       log: Callable[[str, int, str], None]) -> Any:
+    """An fmpy ``FMU2Slave`` instantiated with a logger, after ``setupExperiment(0)``.
+
+    Parameters
+    ----------
+    md : fmpy ModelDescription
+        The FMU's model description.
+    unzipdir : str
+        Folder of the extracted FMU.
+    name : str
+        Instance name.
+    log : callable
+        ``log(instance_name, status, message)`` for every FMU log message.
+        fmpy's native logger proxy keeps one Python logger per process: the
+        latest instance's ``log`` receives the messages of every instance,
+        so filter by ``instance_name`` when several are alive.
+
+    Returns
+    -------
+    fmpy.fmi2.FMU2Slave
+        In the instantiated state (initialization mode not yet entered).
+    """
     from ctypes import byref
 
     from fmpy import fmi2 as f2
@@ -134,7 +156,8 @@ def _fmpy_instance(path: Path, unzipdir: str, md: Any, name: str, logs: _Logs):
     cb = f2.fmi2CallbackFunctions()
 
     def logger(env, instance, status, category, message):
-        logs.messages.append((int(status), message.decode("utf-8", "replace") if message else ""))
+        log(instance.decode("utf-8", "replace") if instance else "", int(status),
+            message.decode("utf-8", "replace") if message else "")
 
     cb.logger = f2.fmi2CallbackLoggerTYPE(logger)
     cb.allocateMemory = f2.fmi2CallbackAllocateMemoryTYPE(f2.calloc)
@@ -150,6 +173,12 @@ def _fmpy_instance(path: Path, unzipdir: str, md: Any, name: str, logs: _Logs):
     fmu._sac_callbacks = cb  # keep the ctypes callbacks alive
     fmu.instantiate(callbacks=cb, loggingOn=True)
     fmu.setupExperiment(startTime=0.0)
+    return fmu
+
+
+def _fmpy_instance(path: Path, unzipdir: str, md: Any, name: str, logs: _Logs):
+    fmu = instantiate_logged(md, unzipdir, name,
+                             lambda inst, status, msg: logs.messages.append((status, msg)))
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
     return fmu

@@ -46,29 +46,18 @@ class Ctl:
     """fmpy FMU2Slave driver of the controller FMU, with captured log messages."""
 
     def __init__(self, path: Path, name: str, params: dict | None = None, init: bool = True):
-        from ctypes import byref
-
         from fmpy import extract, read_model_description
-        from fmpy import fmi2 as f2
-        from fmpy.fmi2 import FMU2Slave
-        from fmpy.logging import addLoggerProxy
+
+        from fmu_src.validate import instantiate_logged
 
         self.md = read_model_description(str(path))
         self.var = {v.name: v for v in self.md.modelVariables}
         self.name = name
-        cb = f2.fmi2CallbackFunctions()
-        cb.logger = f2.fmi2CallbackLoggerTYPE(
-            lambda env, inst, status, cat, msg: _LOGS.append((inst.decode(), status, msg.decode())))
-        cb.allocateMemory = f2.fmi2CallbackAllocateMemoryTYPE(f2.calloc)
-        cb.freeMemory = f2.fmi2CallbackFreeMemoryTYPE(f2.free)
-        addLoggerProxy(byref(cb))
-        self._cb = cb
         if str(path) not in _UNZIPPED:
             _UNZIPPED[str(path)] = extract(str(path))
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=_UNZIPPED[str(path)],
-                             modelIdentifier=MI, instanceName=name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
+        # one logger per process (fmpy's proxy): a shared list, filtered by instance
+        self.fmu = instantiate_logged(self.md, _UNZIPPED[str(path)], name,
+                                      lambda inst, status, msg: _LOGS.append((inst, status, msg)))
         self.t = 0.0
         if init:
             self.fmu.enterInitializationMode()

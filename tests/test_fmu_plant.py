@@ -53,34 +53,20 @@ class Fmu:
     """Minimal fmpy FMU2Slave driver with captured log messages."""
 
     def __init__(self, path: Path, name: str = "inst", params: dict | None = None):
-        from ctypes import byref
-
         from fmpy import extract, read_model_description
-        from fmpy import fmi2 as f2
-        from fmpy.fmi2 import FMU2Slave
+
+        from fmu_src.validate import instantiate_logged
 
         self.md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
         self.name = name
-        cb = f2.fmi2CallbackFunctions()
-        # fmpy's logger proxy keeps one Python logger per process: log to a
-        # shared list, filtered by instance name
-        cb.logger = f2.fmi2CallbackLoggerTYPE(
-            lambda env, inst, status, cat, msg: _LOGS.append((inst.decode(), status, msg.decode())))
-        cb.allocateMemory = f2.fmi2CallbackAllocateMemoryTYPE(f2.calloc)
-        cb.freeMemory = f2.fmi2CallbackFreeMemoryTYPE(f2.free)
-        from fmpy.logging import addLoggerProxy
-
-        addLoggerProxy(byref(cb))
-        self._cb = cb
         if str(path) not in _UNZIPPED:
             _UNZIPPED[str(path)] = extract(str(path))
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=_UNZIPPED[str(path)],
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
+        # fmpy's logger proxy keeps one Python logger per process: log to a
+        # shared list, filtered by instance name
+        self.fmu = instantiate_logged(self.md, _UNZIPPED[str(path)], name,
+                                      lambda inst, status, msg: _LOGS.append((inst, status, msg)))
         self.fmu.enterInitializationMode()
         for k, v in (params or {}).items():
             self.set(k, v)
