@@ -689,8 +689,6 @@ class SupervisoryAdaptiveController:
         if self._mean_step:
             abrupt = True
         self._abrupt = abrupt
-        if abrupt:
-            self.kf.reset_covariance(p.kalman_reset)
 
         # 4c. model in use
         if self._mean_step and self._pre_event is not None:
@@ -729,7 +727,8 @@ class SupervisoryAdaptiveController:
                         or self._since_event == 0):
                     self._set_model(k_new)
         if abrupt:
-            # paper 3.2: P(s) = P_s * I on an abrupt change
+            # paper 3.2: P(s) = P_s * I on an abrupt change (after the model in use is
+            # set: a new model's state rebuild sets P = 0)
             self.kf.reset_covariance(p.kalman_reset)
 
         # 5. state estimate x(t|t); while stuck the filter only predicts (x(t|t-1)),
