@@ -114,6 +114,13 @@ _dtrtrs = _lapack.dtrtrs
 _dsyr = _blas.dsyr
 
 
+def _readonly_view(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A read-only view of ``a`` (the caller cannot write into the identifier)."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
 def check_finite(name: str, value: Any) -> float:
     """Return ``value`` as a float, or raise ValueError naming it if not finite.
 
@@ -407,23 +414,17 @@ class DDSIdentifier:
     @property
     def losses(self) -> NDArray[np.float64]:
         """``J_k(t)``, k = 1..n_max, shape (n_max,) (V^2); read-only view."""
-        v = self._losses.view()
-        v.flags.writeable = False
-        return v
+        return _readonly_view(self._losses)
 
     @property
     def loss_increments(self) -> NDArray[np.float64]:
         """``d_k(t) = J_k(t) - lambda J_k(t-1)``, shape (n_max,) (V^2); read-only view."""
-        v = self._incr.view()
-        v.flags.writeable = False
-        return v
+        return _readonly_view(self._incr)
 
     @property
     def residuals_prior(self) -> NDArray[np.float64]:
         """A-priori residuals ``y(t) - z_k(t)^T theta_k(t-1)``, shape (n_max,) (V); read-only view."""
-        v = self._eprior.view()
-        v.flags.writeable = False
-        return v
+        return _readonly_view(self._eprior)
 
     @property
     def residual(self) -> float:
