@@ -71,7 +71,7 @@ def table(docs: dict[int, dict]) -> str:
             if not r["passed"]:
                 fails.append([name, str(s), f"{100 * r['worst_abs_deviation_after']:.2f}%",
                               f"{r['max_ratio_after']:.3f}",
-                              f"{min(v for e, v in r['ratios'].items()):.3f}"])
+                              f"{min(r['ratios'].values()):.3f}"])
     lines = ["# Faults over plant seeds (FMUs, fmpy)", "",
              f"`scenarios.faults.run` for seeds 0-{n - 1} (project defaults, 6 cycles, fault "
              "in cycle 3). Criterion (issue 8): every event window starting 2 s or more after "
