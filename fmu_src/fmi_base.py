@@ -560,6 +560,9 @@ class ThinSlave(Fmi2Slave):
     def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> Optional[Mapping]:
         """Advance the model over ``[time, time + h]``; return the outputs at ``time + h``.
 
+        ``inputs`` is the adapter's own table of current values by FMI name
+        (inputs included; read it, never modify it).
+
         The mapping may hold scalar outputs by FMI name and anything else
         :meth:`_expand_outputs` turns into FMI names (read lazily, only when
         an output that is not a key is read or the state is taken). ``None``:
@@ -607,8 +610,10 @@ class ThinSlave(Fmi2Slave):
         self._pending_error: Optional[str] = None
         self._model: Any = None
         self._raw_out: Optional[Mapping] = None  # outputs of the last step, not yet expanded
+        # the step size of the last accepted doStep (as passed, and as used): the fast path
+        self._fast_step: Optional[float] = None
+        self._fast_h = 0.0
         self._params_dirty = False
-        self._input_names = tuple(v.name for v in spec.variables if v.causality == "input")
         self._fast_inputs: dict = {}
         for vr, v in enumerate(spec.variables):
             if v.causality == "input":
@@ -701,10 +706,6 @@ class ThinSlave(Fmi2Slave):
         return {v.name: self._values[v.name] for v in self.SPEC.variables
                 if v.causality == "parameter"}
 
-    def _inputs(self) -> dict:
-        values = self._values
-        return {n: values[n] for n in self._input_names}
-
     def _materialize(self) -> None:
         raw = self._raw_out
         if raw is not None:
@@ -760,6 +761,7 @@ class ThinSlave(Fmi2Slave):
             self._fail("enterInitializationMode", exc)
 
     def exit_initialization_mode(self) -> None:
+        self._fast_step = None
         try:
             if self._params_dirty or self._model is None:
                 try:
@@ -784,6 +786,24 @@ class ThinSlave(Fmi2Slave):
             self._fail("terminate", exc)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if (step_size == self._fast_step and current_time == self._time
+                and self._pending_error is None and self._phase == "step"):
+            # the step size accepted by the last step, from the FMU's own time:
+            # every check below passed for it and nothing they read has changed
+            # (the sample period is a fixed parameter; a restored state or a new
+            # initialisation clears _fast_step)
+            try:
+                outputs = self._model_step(self._model, self._values, current_time, self._fast_h)
+                if outputs is not None:
+                    self._raw_out = outputs
+                self._time = current_time + self._fast_h
+                return True
+            except Exception as exc:  # noqa: BLE001
+                self._fast_step = None
+                self._fail(f"doStep(t={current_time!r}, h={step_size!r})", exc)
+                self._pending_error = None  # reported now, by this refusal
+                return False
+        self._fast_step = None
         try:
             if self._pending_error is not None:
                 msg, self._pending_error = self._pending_error, None
@@ -814,11 +834,12 @@ class ThinSlave(Fmi2Slave):
                 self._log(f"doStep: currentCommunicationPoint {t!r} s differs from the FMU "
                           f"time {self._time!r} s", Fmi2Status.error)
                 return False
-            outputs = self._model_step(self._model, self._inputs(), t, h)
+            outputs = self._model_step(self._model, self._values, t, h)
             if outputs is not None:
                 # every step returns all outputs: the previous ones are replaced
                 self._raw_out = outputs
             self._time = t + h
+            self._fast_step, self._fast_h = step_size, h
             return True
         except Exception as exc:  # noqa: BLE001
             self._fail(f"doStep(t={current_time!r}, h={step_size!r})", exc)
@@ -964,6 +985,7 @@ class ThinSlave(Fmi2Slave):
         self._values = checked
         self._time = t
         self._params_dirty = False
+        self._fast_step = None
 
     def _get_fmu_state(self):
         try:

@@ -93,11 +93,14 @@ class Ctl:
         return self._do_step(h)
 
     def _do_step(self, h) -> int:
-        f = self.fmu._functions["fmi2DoStep"]  # the raw status (fmpy raises on > warning)
-        status = int(f(self.fmu.component, self.t, h, 1))
+        status = self._do_step_at(self.t, h)
         if status <= 1:
             self.t += h
         return status
+
+    def _do_step_at(self, t, h) -> int:
+        f = self.fmu._functions["fmi2DoStep"]  # the raw status (fmpy raises on > warning)
+        return int(f(self.fmu.component, t, h, 1))
 
     def outputs(self) -> dict:
         return {v.name: self.get(v.name) for v in self.outs}
@@ -309,8 +312,20 @@ def test_out_of_range_values_and_fmi_order_errors_return_error_status(fmu_dir):
             assert f.step_status(0.01 * k, 1.0, 1) == 0
             ref = py.step(0.01 * k, 1.0, 1)
             assert f.get("u") == ref["u"]
+        # after accepted steps (doStep's fast path for a repeated step size): a
+        # different step size, a wrong time and a step after terminate are refused
+        for t, h, text in ((f.t, 0.001, "0.001"), (f.t + H, H, "currentCommunicationPoint")):
+            n0 = len(f.logs)
+            assert f._do_step_at(t, h) == 3
+            assert any(st == 3 and text in m for st, m in f.logs[n0:])
+        assert f.step_status(0.2, 1.0, 1) == 0
+        assert f.get("u") == py.step(0.2, 1.0, 1)["u"]
+        f.fmu.terminate()
+        n0 = len(f.logs)
+        assert f._do_step_at(f.t, H) == 3
+        assert any(st == 3 and "terminated" in m for st, m in f.logs[n0:])
     finally:
-        f.close()
+        f.fmu.freeInstance()
 
 
 def test_fuzzed_state_bytes_never_crash_and_leave_the_state(fmu_dir):
