@@ -57,7 +57,8 @@ chosen, and ``c`` is the exact mean of ``c(v(t))`` over the step for a
 velocity linear in time between its two end values (the only approximation;
 it is exact whenever ``c`` is saturated at 0 or 1, i.e. for ``|v| > 20 v_d``). Every path through ``A(c)`` contains at most
 one ``c``-dependent edge (servo -> drive mode, servo -> filter), so the exact
-step map is *affine in c*: ``M(c) = M(0) + c (M(1) - M(0))``; both are cached
+step map is *affine in c*: ``M(c) = M(0) + c (M(1) - M(0))``; ``M(0)`` and
+``M(1) - M(0)`` are cached, stacked (one matrix-vector product per step),
 per (step length, extension, break-point offsets), so a fixed-step run
 computes matrix exponentials only in its first steps (about 6 us per step
 afterwards); a variable step or a continuously changing extension computes
@@ -387,32 +388,38 @@ class CMMPlant:
             self._cache[key] = maps
             if len(self._cache) > _CACHE_SIZE:
                 self._cache.popitem(last=False)
-        m0, m1, dm = maps
+        n = self._n
         x = self._x
         z = np.concatenate((x, uvec))
+        # x(t+h) = M(c) z = M_0 z + c (M_1 - M_0) z: both products in one
+        w = maps @ z
         c = self._fixed_c
         if c is None:
             # the servo rows (x_c, v, a_c) do not depend on c: exact v at t + h
-            c = mean_direction_coupling(x[1], float(m0[1] @ z), self._p.direction_velocity)
-        if c == 1.0:
-            x = m1 @ z
-        elif c == 0.0:
-            x = m0 @ z
+            # (on Python floats: numpy scalars make the same IEEE operations slower)
+            c = mean_direction_coupling(float(x[1]), float(w[1]), self._p.direction_velocity)
+        if c == 0.0:
+            x = w[:n]
         else:
-            x = m0 @ z + c * (dm @ z)
+            x = w[:n] + c * w[n:]
         self._x = x
         self._t += h
         self._k += 1
         self._noise = self._p.noise_std * self._rng.standard_normal()
         return PlantOutputs(
-            float(self._gain * x[self._iz] + self._p.sensor_bias + self._noise),
+            self._gain * float(x[self._iz]) + self._p.sensor_bias + self._noise,
             float(x[1]),
             float(x[0]),
         )
 
     # ------------------------------------------------------------------ internals
-    def _build_maps(self, h: float, offsets: Tuple[float, ...]):
-        """Exact step maps ``x+ = M [x; u_0..u_m]`` at c = 0 and c = 1, and their difference."""
+    def _build_maps(self, h: float, offsets: Tuple[float, ...]) -> np.ndarray:
+        """Exact step maps ``x+ = M(c) [x; u_0..u_m]``, ``M(c) = M_0 + c (M_1 - M_0)``.
+
+        Returns ``[M_0; M_1 - M_0]`` stacked, shape (2n, n + m + 1): ``M_0``
+        at c = 0 and ``M_1`` at c = 1 (exact: the map is affine in c, see the
+        module docstring).
+        """
         bounds = (0.0,) + offsets + (h,)
         out = []
         n = self._n
@@ -429,7 +436,7 @@ class CMMPlant:
                 M = Phi @ M
                 G = np.hstack((Phi @ G, Gam))
             out.append(np.hstack((M, G)))
-        return out[0], out[1], out[1] - out[0]
+        return np.vstack((out[0], out[1] - out[0]))
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
