@@ -237,6 +237,12 @@ class DDSIdentifier:
         self._pd = True
         self._theta_cache: dict[int, NDArray[np.float64]] = {}
         self._rhs = np.zeros(p)
+        # 0/1 matrices of the per-order partial sums (one product each: a cumsum
+        # costs twice as much on these short vectors):
+        # _sum_pred[k-1, i] = 1 for i < 2k, _sum_loss[k-1, i] = 1 for i >= 2k
+        k = np.arange(1, n + 1)[:, None]
+        self._sum_pred = (np.arange(p - 1)[None, :] < 2 * k).astype(float)
+        self._sum_loss = (np.arange(p)[None, :] >= 2 * k).astype(float)
 
     # ------------------------------------------------------------------ update
     def update(self, y: float, u: float) -> None:
@@ -269,7 +275,7 @@ class DDSIdentifier:
         # a-priori residuals with the previous factor: q = L(t-1)^-1 z(t),
         # yhat_k = sum_{i<2k} q_i w_i(t-1)   (paper: f = U^T(t-1) phi(t), f_2k)
         q, _ = _dtrtrs(C, phi, lower=1)
-        yhat = np.cumsum(q[:n2] * C[n2, :n2])[1::2]
+        yhat = self._sum_pred @ (q[:n2] * C[n2, :n2])
         np.subtract(y, yhat, out=self._eprior)
         # S(t) = lambda S(t-1) + (1 - lambda) S0 + phi(t) phi(t)^T  (stabilised forgetting)
         S = self._S
@@ -292,9 +298,8 @@ class DDSIdentifier:
             self._pd = True
             self._theta_t = self._t
             self._C, self._C_spare = Cn, C
-            # J_k = d^2 + sum_{i >= 2k} w_i^2 ,  k = 1..n
-            # (tails accumulated from the end: J_n = d^2 first)
-            J = np.cumsum(np.square(Cn[n2, ::-1]))[n2 - 2 :: -2]
+            # J_k = d^2 + sum_{i >= 2k} w_i^2 ,  k = 1..n   (last row [w; d] of the factor)
+            J = self._sum_loss @ np.square(Cn[n2])
             # d_k(t) = J_k(t) - lambda J_k(t-1)  (Table 1 step 7, corrected)
             np.subtract(J, self._lam * self._losses, out=self._incr)
             self._losses[:] = J

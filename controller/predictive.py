@@ -321,6 +321,8 @@ class KalmanFilter:
         self._P0 = _frozen(np.zeros((n, n)))
         self._Pq = self._P0
         self._c_is_e1 = False
+        self._c2 = np.zeros(n)
+        self._d2 = 0.0
         self._classify_P()
 
     def _classify_P(self) -> None:
@@ -371,6 +373,10 @@ class KalmanFilter:
         self._Pq = _frozen(Q.copy())
         self.R = meas_var
         self._c_is_e1 = bool(C[0] == 1.0 and not np.any(C[1:]))
+        # (8) Yhat(k+2|k) = C A^2 X(k) + (C A B + C B) U(k), the input held: two_step()
+        CA = C @ A
+        self._c2 = CA @ A
+        self._d2 = float(CA @ B) + float(C @ B)
         self._q00 = noise_var
         self.has_model = True
         self._classify_P()
@@ -470,6 +476,20 @@ class KalmanFilter:
         P[0, 0] += self._q00
         self.P = P
         self._p_zero = self._p_e1 = False
+
+    def two_step(self, u: float) -> float:
+        """Two-step prediction ``yhat(k+2|k)`` from ``x = x(k|k)``, ``u(k+1) = u(k) = u``.
+
+        ``C A^2 x + (C A B + C B) u`` with the row ``C A^2`` and the scalar
+        precomputed by :meth:`set_model` (the same quantity as
+        :func:`two_step_prediction` with ``u_now = u_next = u``).
+
+        Parameters
+        ----------
+        u : float
+            Input applied at ``k`` and held at ``k + 1`` (V).
+        """
+        return float(self._c2 @ self.x) + self._d2 * u
 
     def step(self, y: float, u_prev: float) -> float:
         """Combined step: :meth:`predict` with ``u(k-1)``, then :meth:`update` with ``y(k)``."""

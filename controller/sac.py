@@ -761,11 +761,7 @@ class SupervisoryAdaptiveController:
 
         # two-step prediction yhat(t+2|t) with u(t+1) = u(t); energies of the transient test
         e2 = yc - self._pred[0]           # y(t) - yhat(t|t-2)
-        kfA, kfB = self.kf.A, self.kf.B
-        x1 = kfA @ x + kfB * u
-        # C = e_1 (every model in use is in observer form, arx_to_observer_ss):
-        # yhat(t+2|t) = C (A x1 + B u) is its first entry
-        y2 = float(kfA[0] @ x1) + float(kfB[0]) * u
+        y2 = self.kf.two_step(u)
         self._pred[0] = self._pred[1]
         self._pred[1] = y2
         g = 1.0 / _TEST_MEMORY

@@ -116,6 +116,9 @@ def test_kf_predictions_match_arx_recursion(n):
     ref = arx_sim(a, b, y[: k + 1], u[:k], u_future)
     np.testing.assert_allclose(predict_outputs(A, B, C, kf.x, u_future), ref, rtol=1e-9, atol=1e-9)
     assert two_step_prediction(A, B, C, kf.x, u_future[0], u_future[1]) == pytest.approx(ref[1], abs=1e-9)
+    # the filter's precomputed two-step prediction, input held: the ARX recursion
+    held = np.full(2, u_future[0])
+    assert kf.two_step(held[0]) == pytest.approx(arx_sim(a, b, y[: k + 1], u[:k], held)[1], abs=1e-9)
     # output form: the first state is the measured output, P(k|k) is dead-beat zero
     assert kf.x[0] == pytest.approx(y[k], abs=1e-12)
     np.testing.assert_allclose(kf.P, 0.0, atol=1e-9)
