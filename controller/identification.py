@@ -442,7 +442,7 @@ class DDSIdentifier:
         C = self._C
         phi = self._phi_last
         q, _ = _dtrtrs(C, phi, lower=1)
-        return phi[n2] - np.cumsum(q[:n2] * C[n2, :n2])[1::2]
+        return phi[n2] - self._sum_pred @ (q[:n2] * C[n2, :n2])
 
     @property
     def pivots(self) -> NDArray[np.float64]:

@@ -60,11 +60,12 @@ minimiser.
 from __future__ import annotations
 
 import math
+from itertools import accumulate
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg.lapack import dgeev as _dgeev
+from scipy.linalg.lapack import dgeev as _dgeev, dposv as _dposv
 
 from .identification import check_finite
 
@@ -140,7 +141,7 @@ def arx_to_observer_ss(a: ArrayLike, b: ArrayLike) -> tuple[FloatArray, FloatArr
     b = _finite_vector("b", b, n)
     A = np.zeros((n, n))
     A[:, 0] = -a
-    A[: n - 1, 1:] = np.eye(n - 1)
+    A.ravel()[1 :: n + 1] = 1.0  # the superdiagonal
     C = np.zeros(n)
     C[0] = 1.0
     return A, b, C
@@ -241,7 +242,7 @@ def _prediction_matrices(A: FloatArray, B: FloatArray, C: FloatArray, Np: int,
         np.dot(rows[i], A, out=rows[i + 1])
     Phi = rows[1:]
     g = rows[:Np] @ B  # g_i = C A^(i-1) B, i = 1..Np
-    Gamma = np.cumsum(g)
+    Gamma = np.array(list(accumulate(g.tolist())))  # partial sums (a cumsum, cheaper here)
     G = np.zeros((Np, Nu))
     for j in range(Nu):
         G[j:, j] = g[: Np - j]
@@ -372,7 +373,7 @@ class KalmanFilter:
         self.Q = Q
         self._Pq = _frozen(Q.copy())
         self.R = meas_var
-        self._c_is_e1 = bool(C[0] == 1.0 and not np.any(C[1:]))
+        self._c_is_e1 = bool(C[0] == 1.0 and np.count_nonzero(C) == 1)
         # (8) Yhat(k+2|k) = C A^2 X(k) + (C A B + C B) U(k), the input held: two_step()
         CA = C @ A
         self._c2 = CA @ A
@@ -644,7 +645,9 @@ class PredictiveLaw:
             if self.R_eff == 0.0 and np.linalg.cond(M) > 1e14:
                 raise ValueError(f"weight must make G^T G + R I invertible, got R={self.R_eff} (singular)")
             # (10) U(k) = -{sum g_i^T g_i + R}^-1 {sum g_i^T f_i}; first row for Nu > 1
-            first = np.linalg.solve(M, G.T)[0]
+            # M is symmetric positive definite: Cholesky (LAPACK dposv), LU if that fails
+            _, sol, info = _dposv(M, G.T)
+            first = sol[0] if info == 0 else np.linalg.solve(M, G.T)[0]
             self.Kx = first @ Phi
             self.ks = float(first @ Gamma)
 
@@ -675,7 +678,7 @@ class PredictiveLaw:
 
     def closed_loop_poles(self) -> NDArray[np.complex128]:
         """Eigenvalues of ``A - B Kx`` (model with the law as state feedback, ``u_s = 0``)."""
-        M = self.A - np.outer(self.B, self.Kx)
+        M = self.A - self.B[:, None] * self.Kx[None, :]
         # LAPACK dgeev directly (about half the overhead of numpy.linalg.eigvals at n = 8)
         wr, wi, _, _, info = _dgeev(M, compute_vl=0, compute_vr=0)
         if info != 0:  # pragma: no cover - LAPACK failure, use numpy's driver
@@ -687,4 +690,4 @@ class PredictiveLaw:
         margin = check_finite("margin", margin)
         if margin <= 0.0:
             raise ValueError(f"margin must be > 0, got {margin}")
-        return bool(np.max(np.abs(self.closed_loop_poles())) < margin)
+        return bool(np.abs(self.closed_loop_poles()).max() < margin)

@@ -352,7 +352,7 @@ class SupervisoryAdaptiveController:
                                 p.relative_weight)
             # the stability check belongs to the transient supervision: without it the
             # law is used whatever its closed-loop poles (the unsupervised baseline)
-            ok = bool(np.any(law.g)) and (not p.supervise_transient
+            ok = bool(law.g.any()) and (not p.supervise_transient
                                           or law.is_stable(p.stability_margin))
         except ValueError:
             law, ok = None, False
