@@ -615,6 +615,9 @@ class ThinSlave(Fmi2Slave):
         self._fast_h = 0.0
         self._params_dirty = False
         self._fast_inputs: dict = {}
+        self._names_by_type: dict = {"Real": {}, "Integer": {}, "Boolean": {}, "String": {}}
+        for vr, v in enumerate(spec.variables):
+            self._names_by_type[v.type][vr] = v.name
         for vr, v in enumerate(spec.variables):
             if v.causality == "input":
                 self._fast_inputs.setdefault(v.type, {})[vr] = v
@@ -922,14 +925,27 @@ class ThinSlave(Fmi2Slave):
             except Exception as exc:  # noqa: BLE001
                 self._fail(f"set{typ}(vr={vr!r}, value={value!r})", exc)
 
+    def _get_raw(self, vrs: Sequence[int], typ: str, conv: Any) -> list:
+        # fast path: scalar outputs of the last step, all of type typ (anything
+        # else - another type, an unknown reference, an output not returned by
+        # the step - falls to _get_many, which checks and reports it)
+        raw = self._raw_out
+        if raw is not None:
+            names = self._names_by_type[typ]
+            try:
+                return [conv(raw[names[vr]]) for vr in vrs]
+            except Exception:  # noqa: BLE001
+                pass
+        return self._get_many(vrs, typ, conv)
+
     def get_real(self, vrs):
-        return self._get_many(vrs, "Real", float)
+        return self._get_raw(vrs, "Real", float)
 
     def get_integer(self, vrs):
-        return self._get_many(vrs, "Integer", int)
+        return self._get_raw(vrs, "Integer", int)
 
     def get_boolean(self, vrs):
-        return self._get_many(vrs, "Boolean", bool)
+        return self._get_raw(vrs, "Boolean", bool)
 
     def get_string(self, vrs):
         return self._get_many(vrs, "String", str)

@@ -312,6 +312,15 @@ def test_out_of_range_values_and_fmi_order_errors_return_error_status(fmu_dir):
             assert f.step_status(0.01 * k, 1.0, 1) == 0
             ref = py.step(0.01 * k, 1.0, 1)
             assert f.get("u") == ref["u"]
+        # outputs of the last step read with the wrong type or an unknown reference
+        # (getReal's fast path falls back to the checked one): error status, named
+        for get, vr, text in ((f.fmu.getReal, f.var["mode"].valueReference, "not a Real"),
+                              (f.fmu.getInteger, f.var["u"].valueReference, "not a Integer"),
+                              (f.fmu.getReal, 10 ** 6, "1000000")):
+            n0 = len(f.logs)
+            with pytest.raises(FMICallException):
+                get([vr])
+            assert any(st == 3 and text in m for st, m in f.logs[n0:]), f.logs[n0:]
         # after accepted steps (doStep's fast path for a repeated step size): a
         # different step size, a wrong time and a step after terminate are refused
         for t, h, text in ((f.t, 0.001, "0.001"), (f.t + H, H, "currentCommunicationPoint")):
