@@ -251,8 +251,9 @@ class OrderSelector:
         if d.shape != (self._n,):
             raise ValueError(f"increments must have shape ({self._n},), got {d.shape}")
         # a sum is finite only if every term is (nan and inf propagate); the
-        # element-wise test runs only when the sum is not (overflow or a bad value)
-        if not math.isfinite(d.sum()) and not np.isfinite(d).all():
+        # element-wise test runs only when the sum is not (overflow or a bad value);
+        # on Python floats (numpy's reduction costs more on a few elements)
+        if not math.isfinite(sum(d.tolist())) and not np.isfinite(d).all():
             raise ValueError(f"increments must be finite, got {d!r}")
         N = self._N
         pos = self._pos
