@@ -407,7 +407,8 @@ class KalmanFilter:
         float
             The innovation ``y(k) - C x(k|k-1)`` (V).
         """
-        self._require_model()
+        if not self.has_model:
+            self._require_model()
         if not math.isfinite(y):
             raise ValueError(f"y must be finite, got {y}")
         y = float(y)
@@ -415,7 +416,8 @@ class KalmanFilter:
         if self._p_e1:
             # fast path, P = p00 e_1 e_1^T: the same operations as below on the nonzero entries
             p00 = float(P[0, 0])
-            e = y - float(self.x[0])
+            x0 = float(self.x[0])
+            e = y - x0
             s = p00 + self.R
             self.innovation = e
             self.innovation_var = s
@@ -423,7 +425,7 @@ class KalmanFilter:
                 return e
             kk = p00 / s
             x = self.x.copy()
-            x[0] += kk * e
+            x[0] = x0 + kk * e
             self.x = x
             p_new = p00 - kk * p00
             if p_new == 0.0:
@@ -462,7 +464,8 @@ class KalmanFilter:
         u : float
             Input actually applied at sample ``k`` (V).
         """
-        self._require_model()
+        if not self.has_model:
+            self._require_model()
         if not math.isfinite(u):
             raise ValueError(f"u must be finite, got {u}")
         # (7) X(k+1) = A X(k) + B U(k);  P = A P A^T + Q
