@@ -23,7 +23,8 @@ samples at 400 Hz), extended arm (``CMMPlant_extended``), plant seed 1:
 5. **closed loop**: both FMUs under the fmpy master
    :func:`scenarios.cosim.closed_loop` (the contract's Jacobi exchange, its default; recording ``u_s``,
    ``u_c``, ``mode`` as :func:`scenarios.cosim.run_controlled` does), the
-   whole run timed (wall clock and process CPU time) and divided by the
+   whole run timed (wall clock and the CPU time of the calling thread, in
+   which both FMUs' Python code runs) and divided by the
    number of samples.
 
 For 1-4 the figure is the median per call over the run; "mean" is the run's
@@ -233,18 +234,26 @@ def bench_plant_fmu(dist: Path, us: np.ndarray) -> np.ndarray:
 
 def bench_closed_loop(dist: Path, n_max: int, prog: MotionProgram,
                       profile: cProfile.Profile | None = None) -> tuple[float, float, dict]:
-    """Wall and CPU µs per sample of one closed-loop run through both FMUs."""
+    """Wall and CPU µs per sample of one closed-loop run through both FMUs.
+
+    Returns ``(wall, thread_cpu, result)``: the CPU time is the calling
+    thread's (``time.thread_time``): the FMUs' Python code runs in it.  The
+    CPU time of the process's other threads over the run (OpenBLAS workers
+    that spin after the plant's start-up matrix exponentials) is in
+    ``result["other_threads_cpu_us"]`` (µs per sample).
+    """
     plant = cosim.open_plant(dist, ARM, seed=SEED)
     ctl = cosim.open_controller(dist, controller_parameters(n_max).as_dict())
     try:
         n = len(prog.u_ref)
-        w0, c0 = time.perf_counter(), time.process_time()
+        w0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
         if profile is not None:
             profile.enable()
         r = cosim.closed_loop(plant, ctl, prog.u_ref, prog.direction, H, record=RECORD)
         if profile is not None:
             profile.disable()
-        w1, c1 = time.perf_counter(), time.process_time()
+        w1, c1, p1 = time.perf_counter(), time.thread_time(), time.process_time()
+        r["other_threads_cpu_us"] = ((p1 - p0) - (c1 - c0)) / n * 1e6
     finally:
         ctl.close()
         plant.close()
@@ -353,7 +362,7 @@ def flatness(minutes: int, n_max: int = 8) -> dict:
     for m in range(minutes):
         timed = m == 0 or m == minutes - 1
         dt = np.empty(per_min) if timed else None
-        w0, c0 = time.perf_counter(), time.process_time()
+        w0, c0 = time.perf_counter(), time.thread_time()
         k0 = m * per_min
         for j in range(per_min):
             i = (k0 + j) % L
@@ -366,7 +375,7 @@ def flatness(minutes: int, n_max: int = 8) -> dict:
                 o = step(out.y, u_cyc[i], d_cyc[i])
                 out = pstep(o["u"], H)
         wall.append((time.perf_counter() - w0) / per_min * 1e6)
-        cpu.append((time.process_time() - c0) / per_min * 1e6)
+        cpu.append((time.thread_time() - c0) / per_min * 1e6)
         if m == 0:
             first = dt * 1e-3
         if m == minutes - 1:
@@ -434,7 +443,7 @@ def main() -> None:
             build_all(dist, n_max=N)
             r = {k: [] for k in ("ident", "ident_mean", "ctrl", "ctrl_mean", "cfmu", "cfmu_mean",
                                  "pfmu", "pfmu_mean", "loop", "loop_cpu", "ctrl_est",
-                                 "ctrl_frozen", "est_frac")}
+                                 "ctrl_frozen", "est_frac", "loop_other")}
             for rep in range(args.repeats):
                 print(f"n_max {N}: repeat {rep + 1}/{args.repeats}", file=sys.stderr)
                 py = python_closed_loop(N, prog, record_ident=True)
@@ -454,9 +463,10 @@ def main() -> None:
                 d = bench_plant_fmu(dist, py["u"])
                 r["pfmu"].append(np.median(d))
                 r["pfmu_mean"].append(d.mean())
-                w, c, _ = bench_closed_loop(dist, N, prog)
+                w, c, res = bench_closed_loop(dist, N, prog)
                 r["loop"].append(w)
                 r["loop_cpu"].append(c)
+                r["loop_other"].append(res["other_threads_cpu_us"])
             rows[N] = {k: _med(v) for k, v in r.items()}
             rows[N]["ident_updates"] = len(py["ident_log"]) or None
             if N == 8 or N == args.n_max[0] and 8 not in args.n_max:
@@ -483,7 +493,8 @@ def write_report(args, rows: dict, extra: dict, flat: dict, n: int, load0, load1
              f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}. "
              f"Load average (1 min) of this 2-core shared machine before / after: "
              f"{load0[0]:.2f} / {load1[0]:.2f} (other jobs share the cores: wall-clock figures "
-             "rise with the load; the closed loop's process CPU time is given too).")
+             "rise with the load; the closed loop's CPU time, of the thread that runs both "
+             "FMUs, is given too).")
     L.append("")
     L.append(f"Run: motion program `MotionProgram.standard()` x 2 = {n} samples at 400 Hz, "
              f"arm {ARM}, plant seed {SEED}; controller = project defaults with n_max = N, "
@@ -568,6 +579,13 @@ def write_report(args, rows: dict, extra: dict, flat: dict, n: int, load0, load1
                  f"(OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')}; "
                  "with scipy's threaded OpenBLAS on this loaded machine one such expm took ~8 ms, "
                  "with OPENBLAS_NUM_THREADS=1 ~25 µs).")
+        L.append("")
+    if 8 in rows:
+        L.append(f"CPU time of the process's other threads during a closed-loop run (n_max = 8): "
+                 f"{rows[8]['loop_other']:.1f} µs per sample of the {n}-sample run, on the "
+                 "other core. These are OpenBLAS worker threads, which spin for about 0.1 s after "
+                 "the plant's start-up matrix exponentials. It is a start-up cost, not a per-sample "
+                 "one, and it is not in the wall or thread-CPU figures.")
         L.append("")
     if "n" in extra:
         N = extra["n"]
