@@ -52,6 +52,12 @@ def _is_int(x: Any) -> bool:
     return not isinstance(x, bool) and isinstance(x, (int, np.integer))
 
 
+
+def _snapshot(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a`` made read-only (an array handed out without a copy)."""
+    a.flags.writeable = False
+    return a
+
 @dataclass(frozen=True)
 class OrderParameters:
     """Validated parameters of :class:`OrderSelector`.
@@ -146,7 +152,9 @@ class OrderSelector:
         # the same table as nested lists of Python floats (read per test in _search)
         self._q_rows = q.tolist()
         self._buf = np.zeros((N, n))
-        self._R = np.zeros(n)
+        # R is replaced (never modified in place) and read-only: window_losses
+        # hands it out without a copy
+        self._R = _snapshot(np.zeros(n))
         self._pos = 0
         self._m = 0
         self._order = params.n_init
@@ -258,13 +266,14 @@ class OrderSelector:
         N = self._N
         pos = self._pos
         # R_k(t, N) = R_k(t) - R_k(t - N)  (Table 1 step 8): running window sum
-        self._R += d - self._buf[pos]
+        R = self._R + (d - self._buf[pos])
         self._buf[pos] = d
         pos += 1
         if pos == N:
             pos = 0
             # re-sum exactly once per window so rounding cannot accumulate
-            self._R[:] = self._buf.sum(axis=0)
+            R = self._buf.sum(axis=0)
+        self._R = _snapshot(R)
         self._pos = pos
         if self._m < N:
             self._m += 1
@@ -308,8 +317,9 @@ class OrderSelector:
 
     @property
     def window_losses(self) -> NDArray[np.float64]:
-        """``R_k(t, N)``, k = 1..n_max, shape (n_max,) (V^2), a copy."""
-        return self._R.copy()
+        """``R_k(t, N)``, k = 1..n_max, shape (n_max,) (V^2): a read-only snapshot
+        (a new array after each update)."""
+        return self._R
 
     @property
     def samples_in_window(self) -> int:
@@ -359,7 +369,7 @@ class OrderSelector:
             if not lo <= v <= hi:
                 raise ValueError(f"state[{key!r}] must be in {lo}..{hi}, got {v}")
         self._buf[...] = buf
-        self._R[:] = R
+        self._R = _snapshot(np.array(R, dtype=float))
         self._pos = int(state["pos"])
         self._m = int(state["m"])
         self._order = int(state["order"])

@@ -531,7 +531,8 @@ class SupervisoryAdaptiveController:
             See :data:`OUTPUT_NAMES` and the module docstring (shapes, units).
             ``u`` is applied over the next sample interval.  The arrays ``a``
             and ``b`` are read-only snapshots of the model in use (a new
-            array when the model changes), ``loss`` a fresh copy.
+            array when the model changes), ``loss`` a read-only snapshot of
+            the window losses (a new array after each order-test update).
 
         Raises
         ------

@@ -136,6 +136,27 @@ def test_outputs_complete_with_shapes():
     assert o["u"] == o["u_s"] + o["u_c"]
 
 
+def test_array_outputs_are_read_only_snapshots_that_later_steps_leave_alone():
+    # a, b and loss are handed out without a copy: they must be immutable and
+    # an output kept from an earlier step must keep its values
+    sac = SupervisoryAdaptiveController(n_max=4, n_init=2)
+    plant = CMMPlant(PlantParameters(arm_extension=1.0, seed=3))
+    prog = _program()
+    y = plant.outputs().y
+    kept = []
+    for k in range(600):
+        o = sac.step(y, float(prog.u_ref[k]), int(prog.direction[k]))
+        kept.append({n: (o[n], o[n].copy()) for n in ("a", "b", "loss")})
+        y = plant.step(o["u"], 0.0025).y
+    for n in ("a", "b", "loss"):
+        with pytest.raises(ValueError):
+            o[n][0] = 1.0
+        # the values of every kept output are those it had when returned
+        assert all(np.array_equal(arr, copy) for d in kept for arr, copy in [d[n]])
+        # and they did change over the run (the check is not vacuous)
+        assert not np.array_equal(kept[0][n][1], kept[-1][n][1])
+
+
 # --------------------------------------------------------------------- state
 def test_state_round_trip_mid_run_is_bit_exact():
     prog = _program(2)
