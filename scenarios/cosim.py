@@ -26,13 +26,15 @@ buffers: fmpy's convenience ``getReal``/``setReal`` allocate two ctypes arrays
 per call, which would dominate a 2.5 ms-sample closed loop.  Per sample the
 FMU closed loop makes one FMI call per port and nothing else: the command
 ``u`` is read in the same ``getReal`` as the recorded Real outputs,
-``direction`` is set only when it changes (without ``on_step``), the motion
+``direction`` is set only when it changes (without ``on_step``), the calls
+keep the GIL (:func:`_held_gil_function`), the motion
 program is indexed as Python lists and the recordings are collected in lists
 and copied into the result arrays at the end (``benchmarks/bench_speed.py``).
 """
 from __future__ import annotations
 
 import csv
+import ctypes
 import shutil
 import sys
 import tempfile
@@ -55,6 +57,21 @@ class CosimError(RuntimeError):
     """An FMI call returned an error status during a co-simulation."""
 
 
+def _held_gil_function(fmu: FMU2Slave, name: str):
+    """FMI function ``name`` of ``fmu``, called with the GIL held.
+
+    fmpy loads the binary as a :class:`ctypes.CDLL`, whose calls release the
+    GIL; a pythonfmu FMU then takes it back at once to run its Python code.
+    The master is single-threaded, so the per-step calls keep it (a
+    :class:`ctypes.PyDLL` handle of the same loaded library, with fmpy's
+    argument and result types): about 0.15 µs less per FMI call.
+    """
+    ref = fmu._functions[name]
+    f = getattr(ctypes.PyDLL(fmu.dll._name), name)
+    f.argtypes, f.restype = ref.argtypes, ref.restype
+    return f
+
+
 class _Port:
     """Preallocated ctypes buffers for one group of variables of one type."""
 
@@ -64,8 +81,8 @@ class _Port:
         self.n = n
         self.vr = (fmi2ValueReference * n)(*vrs)
         self.val = (ctype * n)()
-        self.get_fn = fmu._functions[f"fmi2Get{kind}"]
-        self.set_fn = fmu._functions[f"fmi2Set{kind}"]
+        self.get_fn = _held_gil_function(fmu, f"fmi2Get{kind}")
+        self.set_fn = _held_gil_function(fmu, f"fmi2Set{kind}")
         self.comp = fmu.component
 
     def get(self) -> list:
@@ -113,7 +130,7 @@ class FmuInstance:
         self.set(parameters or {})
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
-        self._do_step = self.fmu._functions["fmi2DoStep"]
+        self._do_step = _held_gil_function(self.fmu, "fmi2DoStep")
         self.time = start_time
 
     def _kind(self, name: str) -> str:
