@@ -350,41 +350,59 @@ def closed_loop(plant: FmuInstance, controller, u_ref: np.ndarray,
         real_port = ports[0][2]
         other_ports = [(names, port) for kind, names, port in ports[1:]]
         real_names = ports[0][1][1:]
-        rec_lists: dict[str, list] = {name: [] for name in record}
         u_prev = real_port.get()[0]
         p_get, p_set = p_out.get, p_in.set
         c_set_real, c_set_int, c_get_real = c_real_in.set, c_int_in.set, real_port.get
-        c_step, p_step = controller.do_step, plant.do_step
+        other_gets = [port.get for _, port in other_ports]
+        rec_real: list = []  # per sample [u, recorded Reals...]
+        rec_other: list = [[] for _ in other_ports]  # per port, per sample its values
+        # doStep inline (the raw FMI function, the times kept locally)
+        c_ds, c_comp, tc = controller._do_step, controller.fmu.component, controller.time
+        p_ds, p_comp, tp = plant._do_step, plant.fmu.component, plant.time
         d_set = None  # direction last set on the controller
-        for k in steps:
-            if on_step is not None:
-                on_step(k, plant, controller)
-            yp = p_get()
-            rows_p.append(yp)
-            c_set_real((yp[0], u_ref_l[k]))
-            d = dir_l[k]
-            if d != d_set or on_step is not None:
-                # an FMU input keeps its value until it is set again: the
-                # direction changes a few times per motion program, set it then
-                c_set_int((d,))
-                d_set = d
-            c_step(h)
-            vals = c_get_real()
-            u = vals[0]
-            for i, name in enumerate(real_names, start=1):
-                rec_lists[name].append(vals[i])
-            for names, port in other_ports:
-                for name, value in zip(names, port.get()):
-                    rec_lists[name].append(value)
-            rows_u.append(u)
-            if jacobi:
-                u, u_prev = u_prev, u
-            rows_ua.append(u)
-            p_set((u,))
-            p_step(h)
+        try:
+            for k in steps:
+                if on_step is not None:
+                    controller.time, plant.time = tc, tp
+                    on_step(k, plant, controller)
+                yp = p_get()
+                rows_p.append(yp)
+                c_set_real((yp[0], u_ref_l[k]))
+                d = dir_l[k]
+                if d != d_set or on_step is not None:
+                    # an FMU input keeps its value until it is set again: the
+                    # direction changes a few times per motion program, set it then
+                    c_set_int((d,))
+                    d_set = d
+                st = c_ds(c_comp, tc, h, 1)
+                if st > 1:
+                    raise CosimError(f"{controller.path.name}: doStep at t={tc!r} returned "
+                                     f"status {st}")
+                tc += h
+                vals = c_get_real()
+                rec_real.append(vals)
+                for rows, get in zip(rec_other, other_gets):
+                    rows.append(get())
+                u = vals[0]
+                if jacobi:
+                    u, u_prev = u_prev, u
+                rows_ua.append(u)
+                p_set((u,))
+                st = p_ds(p_comp, tp, h, 1)
+                if st > 1:
+                    raise CosimError(f"{plant.path.name}: doStep at t={tp!r} returned status {st}")
+                tp += h
+        finally:
+            controller.time, plant.time = tc, tp
         if rows_p:
-            for name, values in rec_lists.items():
-                rec_c[name][:] = values
+            real = np.array(rec_real, dtype=float)
+            rows_u = real[:, 0]
+            for i, name in enumerate(real_names, start=1):
+                rec_c[name][:] = real[:, i]
+            for (names, _), rows in zip(other_ports, rec_other):
+                vals = np.array(rows, dtype=float)
+                for j, name in enumerate(names):
+                    rec_c[name][:] = vals[:, j]
     else:
         step = controller.step
         u_prev = 0.0
