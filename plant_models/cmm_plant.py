@@ -121,11 +121,6 @@ def direction_coupling(velocity: float, direction_velocity: float) -> float:
     return 0.5 * (1.0 + math.tanh(velocity / direction_velocity))
 
 
-def _logcosh(x: float) -> float:
-    ax = abs(x)
-    return ax + math.log1p(math.exp(-2.0 * ax)) - math.log(2.0)
-
-
 def mean_direction_coupling(v0: float, v1: float, direction_velocity: float) -> float:
     """Mean of ``c(v)`` over a step in which ``v`` goes linearly from ``v0`` to ``v1``.
 
@@ -148,7 +143,10 @@ def mean_direction_coupling(v0: float, v1: float, direction_velocity: float) -> 
     a1 = v1 / direction_velocity
     if abs(a1 - a0) < 1e-6:
         return direction_coupling(0.5 * (v0 + v1), direction_velocity)
-    c = 0.5 + 0.5 * (_logcosh(a1) - _logcosh(a0)) / (a1 - a0)
+    # log cosh a = |a| + log1p(exp(-2|a|)) - log 2 (overflow-free); the log 2 cancels
+    b0, b1 = abs(a0), abs(a1)
+    dlc = b1 - b0 + math.log1p(math.exp(-2.0 * b1)) - math.log1p(math.exp(-2.0 * b0))
+    c = 0.5 + 0.5 * dlc / (a1 - a0)
     return min(1.0, max(0.0, c))
 
 

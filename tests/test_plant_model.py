@@ -27,6 +27,7 @@ from plant_models import (
     linear_model,
     simulate,
 )
+from plant_models.cmm_plant import direction_coupling, mean_direction_coupling
 
 FS = 400.0
 H = 1.0 / FS
@@ -389,3 +390,16 @@ def test_negative_participation_is_a_valid_mode():
     # the output is linear in p_2: the mode-2 part flips sign
     np.testing.assert_allclose(y_n - y_0, -(y_b - y_0), rtol=0, atol=1e-12)
     assert np.max(np.abs(y_b - y_0)) > 1e-3
+
+
+@pytest.mark.parametrize("v0, v1", [(-0.03, 0.05), (0.002, 0.0021), (0.3, 0.31), (-0.5, -0.2),
+                                    (0.0, 1e-9), (-40.0, 40.0)])
+def test_mean_direction_coupling_is_the_mean_of_c_along_a_linear_ramp(v0, v1):
+    # reference: the mean of c(v) = (1 + tanh(v / v_d)) / 2 over a velocity that
+    # goes linearly from v0 to v1, by adaptive quadrature
+    from scipy.integrate import quad
+
+    vd = 0.01
+    ref = quad(lambda s: direction_coupling(v0 + s * (v1 - v0), vd), 0.0, 1.0,
+               epsabs=1e-13, epsrel=1e-13, limit=200)[0]
+    assert mean_direction_coupling(v0, v1, vd) == pytest.approx(ref, abs=1e-9)
