@@ -925,36 +925,62 @@ class ThinSlave(Fmi2Slave):
             except Exception as exc:  # noqa: BLE001
                 self._fail(f"set{typ}(vr={vr!r}, value={value!r})", exc)
 
-    def _get_raw(self, vrs: Sequence[int], typ: str, conv: Any) -> list:
-        # fast path: scalar outputs of the last step, all of type typ (anything
-        # else - another type, an unknown reference, an output not returned by
-        # the step - falls to _get_many, which checks and reports it)
+    # get*/set*: a fast path for the per-step traffic (scalar outputs of the last
+    # step, inputs), everything else - another type, an unknown reference, an
+    # output not returned by the step, a value the adapter refuses, any phase
+    # but stepping - falls to _get_many/_set_many, which check and report it
+    # (a set is idempotent: values set before a refusal are set again there)
+    def get_real(self, vrs):
         raw = self._raw_out
         if raw is not None:
-            names = self._names_by_type[typ]
+            names = self._names_by_type["Real"]
             try:
-                return [conv(raw[names[vr]]) for vr in vrs]
+                return [float(raw[names[vr]]) for vr in vrs]
             except Exception:  # noqa: BLE001
                 pass
-        return self._get_many(vrs, typ, conv)
-
-    def get_real(self, vrs):
-        return self._get_raw(vrs, "Real", float)
+        return self._get_many(vrs, "Real", float)
 
     def get_integer(self, vrs):
-        return self._get_raw(vrs, "Integer", int)
+        raw = self._raw_out
+        if raw is not None:
+            names = self._names_by_type["Integer"]
+            try:
+                return [int(raw[names[vr]]) for vr in vrs]
+            except Exception:  # noqa: BLE001
+                pass
+        return self._get_many(vrs, "Integer", int)
 
     def get_boolean(self, vrs):
-        return self._get_raw(vrs, "Boolean", bool)
+        raw = self._raw_out
+        if raw is not None:
+            names = self._names_by_type["Boolean"]
+            try:
+                return [bool(raw[names[vr]]) for vr in vrs]
+            except Exception:  # noqa: BLE001
+                pass
+        return self._get_many(vrs, "Boolean", bool)
 
     def get_string(self, vrs):
         return self._get_many(vrs, "String", str)
 
+    def _set_inputs(self, vrs, values, typ: str) -> None:
+        fast = self._fast_inputs.get(typ)
+        if fast is not None and self._phase != "terminated":
+            check, table = self._check_input, self._values
+            try:
+                for vr, value in zip(vrs, values, strict=True):
+                    var = fast[vr]
+                    table[var.name] = check(var, value)
+                return
+            except Exception:  # noqa: BLE001
+                pass
+        self._set_many(vrs, values, typ)
+
     def set_real(self, vrs, values):
-        self._set_many(vrs, values, "Real")
+        self._set_inputs(vrs, values, "Real")
 
     def set_integer(self, vrs, values):
-        self._set_many(vrs, values, "Integer")
+        self._set_inputs(vrs, values, "Integer")
 
     def set_boolean(self, vrs, values):
         self._set_many(vrs, values, "Boolean")
