@@ -240,8 +240,9 @@ class DDSIdentifier:
         # 0/1 matrices of the per-order partial sums (one product each: a cumsum
         # costs twice as much on these short vectors):
         # _sum_pred[k-1, i] = 1 for i < 2k, _sum_loss[k-1, i] = 1 for i >= 2k
+        # (i = 0..2n; the last column of _sum_pred, for the y entry, is 0)
         k = np.arange(1, n + 1)[:, None]
-        self._sum_pred = (np.arange(p - 1)[None, :] < 2 * k).astype(float)
+        self._sum_pred = (np.arange(p)[None, :] < 2 * k).astype(float)
         self._sum_loss = (np.arange(p)[None, :] >= 2 * k).astype(float)
 
     # ------------------------------------------------------------------ update
@@ -275,7 +276,7 @@ class DDSIdentifier:
         # a-priori residuals with the previous factor: q = L(t-1)^-1 z(t),
         # yhat_k = sum_{i<2k} q_i w_i(t-1)   (paper: f = U^T(t-1) phi(t), f_2k)
         q, _ = _dtrtrs(C, phi, lower=1)
-        yhat = self._sum_pred @ (q[:n2] * C[n2, :n2])
+        yhat = self._sum_pred @ (q * C[n2])
         np.subtract(y, yhat, out=self._eprior)
         # S(t) = lambda S(t-1) + (1 - lambda) S0 + phi(t) phi(t)^T  (stabilised forgetting)
         S = self._S
@@ -442,7 +443,7 @@ class DDSIdentifier:
         C = self._C
         phi = self._phi_last
         q, _ = _dtrtrs(C, phi, lower=1)
-        return phi[n2] - self._sum_pred @ (q[:n2] * C[n2, :n2])
+        return phi[n2] - self._sum_pred @ (q * C[n2])
 
     @property
     def pivots(self) -> NDArray[np.float64]:
