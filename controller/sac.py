@@ -567,12 +567,14 @@ class SupervisoryAdaptiveController:
         released = self._update_stuck(y)
         stuck = self._stuck
 
+        # a move event: the direction or the reference changed this sample
+        event = direction != self._dir_prev or u_ref != self._u_ref_prev
+
         # 1. measurement mean (eq. 11); a stuck measurement is kept out of it
         self._mean_step = False
         off = self._mean_offset
         m = off + (self.mean.value if stuck else self.mean.update(y - off))
         if p.mean_step_threshold > 0.0 and not stuck:
-            event = direction != self._dir_prev or u_ref != self._u_ref_prev
             m = self._mean_step_test(y, m, event)
         if p.supervise_mean:
             self._noise_mean = m
@@ -585,7 +587,7 @@ class SupervisoryAdaptiveController:
 
         # 2. events, direction
         reversal = self.dir_change.update(direction)
-        if direction != self._dir_prev or u_ref != self._u_ref_prev:
+        if event:
             self._since_event = 0
         else:
             self._since_event += 1
