@@ -107,18 +107,22 @@ from numpy.typing import NDArray
 from scipy.linalg import blas as _blas
 from scipy.linalg import lapack as _lapack
 
-__all__ = ["DDSParameters", "DDSIdentifier", "check_finite"]
+__all__ = ["DDSParameters", "DDSIdentifier", "check_finite", "read_only"]
 
 _dpotrf = _lapack.dpotrf
 _dtrtrs = _lapack.dtrtrs
 _dsyr = _blas.dsyr
 
 
+def read_only(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a`` itself, made read-only: an array handed out or shared without a copy."""
+    a.flags.writeable = False
+    return a
+
+
 def _readonly_view(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """A read-only view of ``a`` (the caller cannot write into the identifier)."""
-    v = a.view()
-    v.flags.writeable = False
-    return v
+    return read_only(a.view())
 
 
 def check_finite(name: str, value: Any) -> float:

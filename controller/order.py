@@ -45,18 +45,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
+from .identification import read_only
+
 __all__ = ["OrderParameters", "OrderSelector"]
 
 
 def _is_int(x: Any) -> bool:
     return not isinstance(x, bool) and isinstance(x, (int, np.integer))
 
-
-
-def _snapshot(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``a`` made read-only (an array handed out without a copy)."""
-    a.flags.writeable = False
-    return a
 
 @dataclass(frozen=True)
 class OrderParameters:
@@ -154,7 +150,7 @@ class OrderSelector:
         self._buf = np.zeros((N, n))
         # R is replaced (never modified in place) and read-only: window_losses
         # hands it out without a copy
-        self._R = _snapshot(np.zeros(n))
+        self._R = read_only(np.zeros(n))
         self._pos = 0
         self._m = 0
         self._order = params.n_init
@@ -273,7 +269,7 @@ class OrderSelector:
             pos = 0
             # re-sum exactly once per window so rounding cannot accumulate
             R = self._buf.sum(axis=0)
-        self._R = _snapshot(R)
+        self._R = read_only(R)
         self._pos = pos
         if self._m < N:
             self._m += 1
@@ -369,7 +365,7 @@ class OrderSelector:
             if not lo <= v <= hi:
                 raise ValueError(f"state[{key!r}] must be in {lo}..{hi}, got {v}")
         self._buf[...] = buf
-        self._R = _snapshot(np.array(R, dtype=float))
+        self._R = read_only(np.array(R, dtype=float))
         self._pos = int(state["pos"])
         self._m = int(state["m"])
         self._order = int(state["order"])

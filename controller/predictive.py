@@ -67,7 +67,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.lapack import dgeev as _dgeev, dposv as _dposv
 
-from .identification import check_finite
+from .identification import check_finite, read_only
 
 __all__ = [
     "arx_to_observer_ss",
@@ -95,12 +95,6 @@ def _finite_vector(name: str, value: ArrayLike, length: int | None = None) -> Fl
     if not _all_finite(arr):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
-
-
-def _frozen(a: FloatArray) -> FloatArray:
-    """``a`` made read-only (shared arrays that must never be modified in place)."""
-    a.flags.writeable = False
-    return a
 
 
 def _check_ss(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -319,7 +313,7 @@ class KalmanFilter:
         self._tmp = np.empty((n, n))
         # read-only P matrices of the dead-beat path, shared instead of reallocated
         # every sample (P is always replaced, never modified in place)
-        self._P0 = _frozen(np.zeros((n, n)))
+        self._P0 = read_only(np.zeros((n, n)))
         self._Pq = self._P0
         self._c_is_e1 = False
         self._c2 = np.zeros(n)
@@ -371,7 +365,7 @@ class KalmanFilter:
         Q = np.zeros((n, n))
         Q[0, 0] = noise_var
         self.Q = Q
-        self._Pq = _frozen(Q.copy())
+        self._Pq = read_only(Q.copy())
         self.R = meas_var
         self._c_is_e1 = bool(C[0] == 1.0 and np.count_nonzero(C) == 1)
         # (8) Yhat(k+2|k) = C A^2 X(k) + (C A B + C B) U(k), the input held: two_step()

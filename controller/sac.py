@@ -149,7 +149,7 @@ from typing import Any
 import numpy as np
 
 from controller.change import Cusum, DirectionChange, ReferenceSmoother, VarianceChangeDetector
-from controller.identification import DDSIdentifier
+from controller.identification import DDSIdentifier, read_only
 from controller.monitors import CumulativeMean, ExponentialMean, IdentifiabilityMonitor
 from controller.order import OrderSelector
 from controller.parameters import ControllerParameters
@@ -236,10 +236,8 @@ class SupervisoryAdaptiveController:
         self._streak_dir = 0
         self._streak_count = 0
         self._streak_target = p.n_init
-        self._a = np.zeros(p.n_max)   # read-only, replaced (not modified) on a model change
-        self._b = np.zeros(p.n_max)
-        self._a.flags.writeable = False
-        self._b.flags.writeable = False
+        self._a = read_only(np.zeros(p.n_max))   # replaced (not modified) on a model change
+        self._b = read_only(np.zeros(p.n_max))
         self._model_ok = False       # the model in use passed the stability check
         self._model_validated = False  # the model in use has been in control (mode 1)
         # transient-mode bookkeeping
@@ -333,9 +331,7 @@ class SupervisoryAdaptiveController:
         b_new = np.zeros(p.n_max)
         a_new[:order] = a
         b_new[:order] = b
-        a_new.flags.writeable = False
-        b_new.flags.writeable = False
-        self._a, self._b = a_new, b_new
+        self._a, self._b = read_only(a_new), read_only(b_new)
         if p.increment_model:
             # A(q) y = B'(q) (1 - q^-1) u : order k + 1, a padded with 0
             a_u = np.concatenate((a, [0.0]))
@@ -913,10 +909,8 @@ class SupervisoryAdaptiveController:
         b = np.asarray(state["b"], dtype=float)
         if a.shape != (params.n_max,) or b.shape != (params.n_max,):
             raise ValueError(f"state a/b must have shape ({params.n_max},), got {a.shape}, {b.shape}")
-        new._a = a.copy()
-        new._b = b.copy()
-        new._a.flags.writeable = False
-        new._b.flags.writeable = False
+        new._a = read_only(a.copy())
+        new._b = read_only(b.copy())
         new._est_saved = copy.deepcopy(state["est_saved"])
         new._pre_event = copy.deepcopy(state["pre_event"])
         qb = np.asarray(state["q_buf"], dtype=float)
