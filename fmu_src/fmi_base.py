@@ -530,6 +530,23 @@ class _Rejected:
         self.reason = reason
 
 
+def _output_getter(typ: str, conv: Any):
+    """``get_real``/``get_integer``/``get_boolean`` of :class:`ThinSlave`: the scalar
+    outputs of the last step read straight from what the step returned (no
+    further call level); anything else through ``_get_many``."""
+    def get(self, vrs):
+        raw = self._raw_out
+        if raw is not None:
+            names = self._names_by_type[typ]
+            try:
+                return [conv(raw[names[vr]]) for vr in vrs]
+            except Exception:  # noqa: BLE001
+                pass
+        return self._get_many(vrs, typ, conv)
+    get.__name__ = get.__qualname__ = f"get_{typ.lower()}"
+    return get
+
+
 class ThinSlave(Fmi2Slave):
     """Base of the sac-fmu pythonfmu slaves, driven by a :class:`FmuSpec`.
 
@@ -789,65 +806,68 @@ class ThinSlave(Fmi2Slave):
             self._fail("terminate", exc)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        if (step_size == self._fast_step and current_time == self._time
-                and self._pending_error is None and self._phase == "step"):
-            # the step size accepted by the last step, from the FMU's own time:
-            # every check below passed for it and nothing they read has changed
-            # (the sample period is a fixed parameter; a restored state or a new
-            # initialisation clears _fast_step)
-            try:
-                outputs = self._model_step(self._model, self._values, current_time, self._fast_h)
-                if outputs is not None:
-                    self._raw_out = outputs
-                self._time = current_time + self._fast_h
-                return True
-            except Exception as exc:  # noqa: BLE001
-                self._fast_step = None
-                self._fail(f"doStep(t={current_time!r}, h={step_size!r})", exc)
-                self._pending_error = None  # reported now, by this refusal
-                return False
-        self._fast_step = None
         try:
-            if self._pending_error is not None:
-                msg, self._pending_error = self._pending_error, None
-                self._log(f"doStep(t={current_time!r}, h={step_size!r}) refused after an "
-                          f"earlier error: {msg}", Fmi2Status.error)
-                return False
-            spec = self.SPEC
-            h = float(step_size)
-            t = float(current_time)
-            if self._phase != "step" or self._model is None:
-                self._log(f"doStep called in state {self._phase!r}, expected after a "
-                          "successful exitInitializationMode", Fmi2Status.error)
-                return False
-            if not (math.isfinite(h) and h > 0.0):
-                self._log(f"doStep: step size must be > 0, got {h!r}", Fmi2Status.error)
-                return False
-            # a parameter "sample_period" (controller) overrides the build-time value
-            tsp = float(self._values.get("sample_period", spec.sample_period))
-            if h != tsp and abs(h - tsp) <= 4.0 * math.ulp(max(abs(t), abs(t + h), tsp)):
-                # the host's floating-point time arithmetic (libcosim passes
-                # h = t(k+1) - t(k) of its integer-ns clock): one sample period
-                h = tsp
-            if spec.fixed_step and h != tsp:
-                self._log(f"doStep: communication step size {h!r} s differs from the sample "
-                          f"period {tsp!r} s (one step = one sample)", Fmi2Status.error)
-                return False
-            if abs(t - self._time) > 1e-6 * h:
-                self._log(f"doStep: currentCommunicationPoint {t!r} s differs from the FMU "
-                          f"time {self._time!r} s", Fmi2Status.error)
-                return False
+            if (step_size == self._fast_step and current_time == self._time
+                    and self._pending_error is None and self._phase == "step"):
+                # the step size accepted by the last step, from the FMU's own time:
+                # every check of _accept_step passed for it and nothing it reads
+                # has changed (the sample period is a fixed parameter; a restored
+                # state or a new initialisation clears _fast_step)
+                t, h = current_time, self._fast_h
+            else:
+                accepted = self._accept_step(current_time, step_size)
+                if accepted is None:
+                    return False
+                t, h = accepted
             outputs = self._model_step(self._model, self._values, t, h)
             if outputs is not None:
                 # every step returns all outputs: the previous ones are replaced
                 self._raw_out = outputs
             self._time = t + h
-            self._fast_step, self._fast_h = step_size, h
             return True
         except Exception as exc:  # noqa: BLE001
+            self._fast_step = None
             self._fail(f"doStep(t={current_time!r}, h={step_size!r})", exc)
             self._pending_error = None  # reported now, by this refusal
             return False
+
+    def _accept_step(self, current_time: float, step_size: float) -> Optional[tuple]:
+        """Check a doStep call; ``(t, h)`` to step with, or None (refusal logged).
+
+        An accepted step size is remembered for doStep's fast path.
+        """
+        self._fast_step = None
+        if self._pending_error is not None:
+            msg, self._pending_error = self._pending_error, None
+            self._log(f"doStep(t={current_time!r}, h={step_size!r}) refused after an "
+                      f"earlier error: {msg}", Fmi2Status.error)
+            return None
+        spec = self.SPEC
+        h = float(step_size)
+        t = float(current_time)
+        if self._phase != "step" or self._model is None:
+            self._log(f"doStep called in state {self._phase!r}, expected after a "
+                      "successful exitInitializationMode", Fmi2Status.error)
+            return None
+        if not (math.isfinite(h) and h > 0.0):
+            self._log(f"doStep: step size must be > 0, got {h!r}", Fmi2Status.error)
+            return None
+        # a parameter "sample_period" (controller) overrides the build-time value
+        tsp = float(self._values.get("sample_period", spec.sample_period))
+        if h != tsp and abs(h - tsp) <= 4.0 * math.ulp(max(abs(t), abs(t + h), tsp)):
+            # the host's floating-point time arithmetic (libcosim passes
+            # h = t(k+1) - t(k) of its integer-ns clock): one sample period
+            h = tsp
+        if spec.fixed_step and h != tsp:
+            self._log(f"doStep: communication step size {h!r} s differs from the sample "
+                      f"period {tsp!r} s (one step = one sample)", Fmi2Status.error)
+            return None
+        if abs(t - self._time) > 1e-6 * h:
+            self._log(f"doStep: currentCommunicationPoint {t!r} s differs from the FMU "
+                      f"time {self._time!r} s", Fmi2Status.error)
+            return None
+        self._fast_step, self._fast_h = step_size, h
+        return t, h
 
     def _set_one(self, var: VarSpec, value: Any) -> None:
         if var.causality == "input" and self._phase != "terminated":
@@ -907,15 +927,8 @@ class ThinSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             self._fail(f"set{typ}", exc)
             return
-        fast = self._fast_inputs.get(typ)
-        values_by_name = self._values
         for vr, value in pairs:
             try:
-                # inputs of the right type, outside terminate: no further checks
-                var = fast.get(vr) if fast is not None and self._phase != "terminated" else None
-                if var is not None:
-                    values_by_name[var.name] = self._check_input(var, value)
-                    continue
                 if not 0 <= vr < len(self._vars_by_vr):
                     raise ValueError(f"no variable with value reference {vr}")
                 var = self._vars_by_vr[vr]
@@ -930,35 +943,9 @@ class ThinSlave(Fmi2Slave):
     # output not returned by the step, a value the adapter refuses, any phase
     # but stepping - falls to _get_many/_set_many, which check and report it
     # (a set is idempotent: values set before a refusal are set again there)
-    def get_real(self, vrs):
-        raw = self._raw_out
-        if raw is not None:
-            names = self._names_by_type["Real"]
-            try:
-                return [float(raw[names[vr]]) for vr in vrs]
-            except Exception:  # noqa: BLE001
-                pass
-        return self._get_many(vrs, "Real", float)
-
-    def get_integer(self, vrs):
-        raw = self._raw_out
-        if raw is not None:
-            names = self._names_by_type["Integer"]
-            try:
-                return [int(raw[names[vr]]) for vr in vrs]
-            except Exception:  # noqa: BLE001
-                pass
-        return self._get_many(vrs, "Integer", int)
-
-    def get_boolean(self, vrs):
-        raw = self._raw_out
-        if raw is not None:
-            names = self._names_by_type["Boolean"]
-            try:
-                return [bool(raw[names[vr]]) for vr in vrs]
-            except Exception:  # noqa: BLE001
-                pass
-        return self._get_many(vrs, "Boolean", bool)
+    get_real = _output_getter("Real", float)
+    get_integer = _output_getter("Integer", int)
+    get_boolean = _output_getter("Boolean", bool)
 
     def get_string(self, vrs):
         return self._get_many(vrs, "String", str)
@@ -983,10 +970,10 @@ class ThinSlave(Fmi2Slave):
         self._set_inputs(vrs, values, "Integer")
 
     def set_boolean(self, vrs, values):
-        self._set_many(vrs, values, "Boolean")
+        self._set_inputs(vrs, values, "Boolean")
 
     def set_string(self, vrs, values):
-        self._set_many(vrs, values, "String")
+        self._set_inputs(vrs, values, "String")
 
     # ---------------------------------------------------------------- FMU state
     def capture_state(self) -> dict:
