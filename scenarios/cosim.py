@@ -27,7 +27,7 @@ per call, which would dominate a 2.5 ms-sample closed loop.  Per sample the
 FMU closed loop makes one FMI call per port and nothing else: the command
 ``u`` is read in the same ``getReal`` as the recorded Real outputs,
 ``direction`` is set only when it changes (without ``on_step``), the calls
-keep the GIL (:func:`_held_gil_function`), the motion
+keep the GIL (:meth:`FmuInstance.held_gil_function`), the motion
 program is indexed as Python lists and the recordings are collected in lists
 and copied into the result arrays at the end (``benchmarks/bench_speed.py``).
 """
@@ -57,33 +57,18 @@ class CosimError(RuntimeError):
     """An FMI call returned an error status during a co-simulation."""
 
 
-def _held_gil_function(fmu: FMU2Slave, name: str):
-    """FMI function ``name`` of ``fmu``, called with the GIL held.
-
-    fmpy loads the binary as a :class:`ctypes.CDLL`, whose calls release the
-    GIL; a pythonfmu FMU then takes it back at once to run its Python code.
-    The master is single-threaded, so the per-step calls keep it (a
-    :class:`ctypes.PyDLL` handle of the same loaded library, with fmpy's
-    argument and result types): about 0.15 µs less per FMI call.
-    """
-    ref = fmu._functions[name]
-    f = getattr(ctypes.PyDLL(fmu.dll._name), name)
-    f.argtypes, f.restype = ref.argtypes, ref.restype
-    return f
-
-
 class _Port:
     """Preallocated ctypes buffers for one group of variables of one type."""
 
-    def __init__(self, fmu: FMU2Slave, kind: str, vrs: Sequence[int]):
+    def __init__(self, inst: "FmuInstance", kind: str, vrs: Sequence[int]):
         n = len(vrs)
         ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[kind]
         self.n = n
         self.vr = (fmi2ValueReference * n)(*vrs)
         self.val = (ctype * n)()
-        self.get_fn = _held_gil_function(fmu, f"fmi2Get{kind}")
-        self.set_fn = _held_gil_function(fmu, f"fmi2Set{kind}")
-        self.comp = fmu.component
+        self.get_fn = inst.held_gil_function(f"fmi2Get{kind}")
+        self.set_fn = inst.held_gil_function(f"fmi2Set{kind}")
+        self.comp = inst.fmu.component
 
     def get(self) -> list:
         status = self.get_fn(self.comp, self.vr, self.n, self.val)
@@ -130,8 +115,24 @@ class FmuInstance:
         self.set(parameters or {})
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
-        self._do_step = _held_gil_function(self.fmu, "fmi2DoStep")
+        # the same loaded binary as a PyDLL: its calls keep the GIL (held_gil_function)
+        self._held_dll = ctypes.PyDLL(self.fmu.dll._name)
+        self._do_step = self.held_gil_function("fmi2DoStep")
         self.time = start_time
+
+    def held_gil_function(self, name: str):
+        """FMI function ``name`` of this FMU, called with the GIL held.
+
+        fmpy loads the binary as a :class:`ctypes.CDLL`, whose calls release
+        the GIL; a pythonfmu FMU then takes it back at once to run its Python
+        code. The master is single-threaded, so the per-step calls keep it
+        (through a :class:`ctypes.PyDLL` handle of the same loaded library,
+        with fmpy's argument and result types): about 0.15 µs less per call.
+        """
+        ref = self.fmu._functions[name]
+        f = getattr(self._held_dll, name)
+        f.argtypes, f.restype = ref.argtypes, ref.restype
+        return f
 
     def _kind(self, name: str) -> str:
         try:
@@ -165,7 +166,7 @@ class FmuInstance:
         kinds = {self._kind(n) for n in names}
         if len(kinds) != 1:
             raise TypeError(f"a port needs variables of one type, got {sorted(kinds)}")
-        return _Port(self.fmu, kinds.pop(), [self.vars[n].valueReference for n in names])
+        return _Port(self, kinds.pop(), [self.vars[n].valueReference for n in names])
 
     def do_step(self, h: float) -> None:
         status = self._do_step(self.fmu.component, self.time, h, 1)
