@@ -233,14 +233,15 @@ def bench_plant_fmu(dist: Path, us: np.ndarray) -> np.ndarray:
 
 
 def bench_closed_loop(dist: Path, n_max: int, prog: MotionProgram,
-                      profile: cProfile.Profile | None = None) -> tuple[float, float, dict]:
+                      profile: cProfile.Profile | None = None) -> tuple[float, float, float, dict]:
     """Wall and CPU µs per sample of one closed-loop run through both FMUs.
 
-    Returns ``(wall, thread_cpu, result)``: the CPU time is the calling
-    thread's (``time.thread_time``): the FMUs' Python code runs in it.  The
-    CPU time of the process's other threads over the run (OpenBLAS workers
-    that spin after the plant's start-up matrix exponentials) is in
-    ``result["other_threads_cpu_us"]`` (µs per sample).
+    Returns ``(wall, thread_cpu, other_cpu, result)``, the first three in µs
+    per sample: ``thread_cpu`` is the calling thread's CPU time
+    (``time.thread_time``; the FMUs' Python code runs in it), ``other_cpu``
+    that of the process's other threads (OpenBLAS workers that spin after the
+    plant's start-up matrix exponentials), ``result`` what
+    :func:`scenarios.cosim.closed_loop` returned.
     """
     plant = cosim.open_plant(dist, ARM, seed=SEED)
     ctl = cosim.open_controller(dist, controller_parameters(n_max).as_dict())
@@ -253,11 +254,10 @@ def bench_closed_loop(dist: Path, n_max: int, prog: MotionProgram,
         if profile is not None:
             profile.disable()
         w1, c1, p1 = time.perf_counter(), time.thread_time(), time.process_time()
-        r["other_threads_cpu_us"] = ((p1 - p0) - (c1 - c0)) / n * 1e6
     finally:
         ctl.close()
         plant.close()
-    return (w1 - w0) / n * 1e6, (c1 - c0) / n * 1e6, r
+    return (w1 - w0) / n * 1e6, (c1 - c0) / n * 1e6, ((p1 - p0) - (c1 - c0)) / n * 1e6, r
 
 
 def closed_loop_breakdown(dist: Path, n_max: int, prog: MotionProgram) -> list:
@@ -463,17 +463,17 @@ def main() -> None:
                 d = bench_plant_fmu(dist, py["u"])
                 r["pfmu"].append(np.median(d))
                 r["pfmu_mean"].append(d.mean())
-                w, c, res = bench_closed_loop(dist, N, prog)
+                w, c, other, _ = bench_closed_loop(dist, N, prog)
                 r["loop"].append(w)
                 r["loop_cpu"].append(c)
-                r["loop_other"].append(res["other_threads_cpu_us"])
+                r["loop_other"].append(other)
             rows[N] = {k: _med(v) for k, v in r.items()}
             rows[N]["ident_updates"] = len(py["ident_log"]) or None
             if N == 8 or N == args.n_max[0] and 8 not in args.n_max:
                 extra["n"] = N
                 extra["breakdown"] = closed_loop_breakdown(dist, N, prog)
                 prof = cProfile.Profile()
-                w, c, _ = bench_closed_loop(dist, N, prog, profile=prof)
+                w, c, _, _ = bench_closed_loop(dist, N, prog, profile=prof)
                 extra["profile_wall"] = w
                 extra["profile"] = profile_table(prof, n)
     print(f"flatness: {args.minutes} simulated minutes", file=sys.stderr)
