@@ -133,13 +133,16 @@ class PlantSlave(ThinSlave):
         pm = self._pm()
         return pm.CMMPlant(pm.PlantParameters(**params))
 
+    @staticmethod
+    def _by_name(o: Any) -> dict:
+        # PlantOutputs (Python floats) by FMI name (a literal: twice as fast as _asdict)
+        return {"y": o.y, "velocity": o.velocity, "position": o.position}
+
     def _model_outputs(self, model: Any) -> dict:
-        o = model.outputs()
-        return {"y": float(o.y), "velocity": float(o.velocity), "position": float(o.position)}
+        return self._by_name(model.outputs())
 
     def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> dict:
-        o = model.step(inputs["u"], h)
-        return {"y": float(o.y), "velocity": float(o.velocity), "position": float(o.position)}
+        return self._by_name(model.step(inputs["u"], h))
 
     def _apply_tunable(self, model: Any, name: str, value: Any) -> None:
         if name != "arm_extension":
