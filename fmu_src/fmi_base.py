@@ -631,11 +631,12 @@ class ThinSlave(Fmi2Slave):
         self._fast_step: Optional[float] = None
         self._fast_h = 0.0
         self._params_dirty = False
-        self._fast_inputs: dict = {}
+        # by value reference, for the get*/set* fast paths: every name per type,
+        # the input variables per type
         self._names_by_type: dict = {"Real": {}, "Integer": {}, "Boolean": {}, "String": {}}
+        self._fast_inputs: dict = {}
         for vr, v in enumerate(spec.variables):
             self._names_by_type[v.type][vr] = v.name
-        for vr, v in enumerate(spec.variables):
             if v.causality == "input":
                 self._fast_inputs.setdefault(v.type, {})[vr] = v
         self._status_lib: Any = None
