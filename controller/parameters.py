@@ -431,6 +431,21 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("mean_step_z", float, 6.0, 0.0, None, "",
        "the mean step must also exceed this many standard errors of the window mean "
        "(from the window's own spread: a vibration is not a step)"),
+    _S("safety", bool, True, None, None, "",
+       "safety supervisor: authority of the correction in [0, 1], dropped when the "
+       "correction hurts, returned only on a model that predicts (controller/safety.py)"),
+    _S("safety_growth", float, 2.0, 1.0, None, "",
+       "energy growth ratio of y_c or u_c within 32 samples, while u_s is constant, that "
+       "counts as a hurting correction", min_inclusive=False),
+    _S("safety_limit_run", int, 2, 1, 1000000, "sample",
+       "consecutive samples of the correction at correction_limit that count as hurting"),
+    _S("safety_fall_samples", int, 4, 1, 1000000, "sample",
+       "samples for the authority to fall from 1 to 0 once the correction hurts"),
+    _S("safety_rise_samples", int, 100, 1, 1000000, "sample",
+       "samples for the authority to rise from 0 to 1 on a qualified model"),
+    _S("safety_qualify_ratio", float, 0.25, 0.0, None, "",
+       "a model takes authority back when its 2-step prediction error energy is below "
+       "this fraction of the energy of y_c", min_inclusive=False),
     _S("stuck_samples", int, 5, 0, 1000000, "sample",
        "stuck-measurement monitor: y(t) == y(t-1) exactly for this many consecutive samples "
        "freezes estimation and the mean and gives u = u_s until y moves (0 = off)"),
@@ -505,6 +520,12 @@ class ControllerParameters:
     mean_step_window: int = _default("mean_step_window")
     mean_step_quiet: int = _default("mean_step_quiet")
     mean_step_z: float = _default("mean_step_z")
+    safety: bool = _default("safety")
+    safety_growth: float = _default("safety_growth")
+    safety_limit_run: int = _default("safety_limit_run")
+    safety_fall_samples: int = _default("safety_fall_samples")
+    safety_rise_samples: int = _default("safety_rise_samples")
+    safety_qualify_ratio: float = _default("safety_qualify_ratio")
     stuck_samples: int = _default("stuck_samples")
 
     def __post_init__(self) -> None:

@@ -154,6 +154,7 @@ from controller.monitors import CumulativeMean, ExponentialMean, Identifiability
 from controller.order import OrderSelector
 from controller.parameters import ControllerParameters
 from controller.predictive import KalmanFilter, PredictiveLaw, arx_to_observer_ss
+from controller.safety import SafetySettings, SafetySupervisor
 
 __all__ = ["SupervisoryAdaptiveController", "OUTPUT_NAMES", "ARRAY_OUTPUTS"]
 
@@ -166,7 +167,7 @@ OUTPUT_NAMES: tuple[str, ...] = (
 #: Outputs that are arrays of length ``n_max``.
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 
-_STATE_VERSION = "SupervisoryAdaptiveController-state-3"   # 3: + tr_floor, transient_noise_ratio
+_STATE_VERSION = "SupervisoryAdaptiveController-state-4"   # 4: + safety supervisor
 #: Memory (samples) of the energies of the transient-end test.
 _TEST_MEMORY = 32.0
 #: Samples of the residual standard deviation estimate used by the CUSUM scale.
@@ -214,6 +215,11 @@ class SupervisoryAdaptiveController:
         nk = p.n_max + 1  # state dimension of the largest model in use
         self.kf = KalmanFilter(1, p_init=p.kalman_reset)
         self._law: PredictiveLaw | None = None
+        self.safety = SafetySupervisor(SafetySettings(
+            enabled=p.safety, growth=p.safety_growth, limit_run=p.safety_limit_run,
+            fall_samples=p.safety_fall_samples, rise_samples=p.safety_rise_samples,
+            qualify_ratio=p.safety_qualify_ratio))
+        self._since_trip = 10 ** 9    # samples since the safety supervisor last tripped
         # histories (newest last) of y_c and applied u, for the state rebuild
         self._hlen = nk + 2
         self._yh = [0.0] * self._hlen
@@ -319,6 +325,7 @@ class SupervisoryAdaptiveController:
         """Take the identifier's estimate of ``order`` as the model in use."""
         a, b = self.ident.theta(order)
         self._set_model_coeffs(order, a, b)
+        self.safety.model_renewed()
 
     def _set_model_coeffs(self, order: int, a: np.ndarray, b: np.ndarray) -> None:
         """Make ARX(order) ``(a, b)`` the model in use; rebuild Kalman state and law."""
@@ -643,7 +650,9 @@ class SupervisoryAdaptiveController:
             # the estimator before this move's estimation window (mean-step reaction)
             self._pre_event = (self._est_saved if self._est_saved is not None
                                else self._estimator_state())
-        in_window = p.estimation_window == 0 or self._since_event < p.estimation_window
+        in_window = (p.estimation_window == 0 or self._since_event < p.estimation_window
+                     or self._since_trip < p.estimation_window)   # re-identify after a trip
+        self._since_trip += 1
         if stuck:
             # a stuck measurement carries no information: estimation frozen, the
             # identifier not run (its regressors are rebuilt on resume)
@@ -744,7 +753,8 @@ class SupervisoryAdaptiveController:
         u_c = 0.0
         if (p.enable_control and law is not None and not stuck
                 and (self._mode == 1 or not p.supervise_transient)):
-            u_c = law.control(x, u_s)
+            # the authority of the safety supervisor (1 without it)
+            u_c = self.safety.alpha * law.control(x, u_s)
             lim = p.correction_limit
             if abs(u_c) >= lim:
                 u_c = lim if u_c > 0 else -lim
@@ -766,6 +776,13 @@ class SupervisoryAdaptiveController:
         g = 1.0 / _TEST_MEMORY
         self._e2 += g * (e2 * e2 - self._e2)
         self._ey += g * (yc * yc - self._ey)
+        # safety supervisor: does the correction hurt? (authority for the next sample)
+        if p.safety:
+            self.safety.update(yc, e2, u_c, u_s, abs(u_c) >= p.correction_limit,
+                               self._mode == 1 and self._model_ok, self._res_var)
+            if self.safety.hurt:
+                self._since_trip = 0
+                self._enter_transient()
 
         # 7. transient mode end test (not while the measurement is stuck)
         if stuck:
@@ -834,9 +851,10 @@ class SupervisoryAdaptiveController:
         "_noise_mean", "_residual", "_u_s", "_u_c",
         "_y_raw_prev", "_same_run", "_stuck", "_stuck_hold", "_stuck_resume",
         "_q_pos", "_q_run", "_q_sum", "_q_sq", "_q_level", "_q_count", "_mean_step", "_mean_offset",
+        "_since_trip",
     )
     _PARTS: tuple[str, ...] = ("ident", "order_sel", "mean", "ident_mon", "var_det", "cusum",
-                               "dir_change", "smoother", "kf")
+                               "dir_change", "smoother", "kf", "safety")
 
     def get_state(self) -> dict[str, Any]:
         """Complete state: nested dict of copies (numpy arrays, floats, ints, bools, str, None).

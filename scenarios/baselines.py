@@ -61,7 +61,41 @@ from scenarios.metrics import EVENT_NAMES, compare_runs
 from scenarios.motion import MotionProgram
 from scenarios.table2 import metric_rows, write_metric_csv
 
-__all__ = ["CONTROLLERS", "mv_start_values", "run"]
+__all__ = ["CONTROLLERS", "mv_start_values", "run", "RAMP_SAMPLES", "linear_ramp"]
+
+#: Length (samples) of the best linear ramp of ``u_ref`` within the 100 ms
+#: motion budget (the ``linear ramp`` baseline, no feedback): a 100 ms ramp
+#: (``benchmarks/feedback_family.py --ramp L`` sweeps it on the plant family).
+RAMP_SAMPLES: int = 40
+
+
+def linear_ramp(u_ref: np.ndarray, samples: int = RAMP_SAMPLES) -> np.ndarray:
+    """The reference with every step turned into a linear ramp over ``samples`` samples.
+
+    A causal moving average of ``samples`` samples (the velocity command
+    changes at a constant rate: the least rigid-body acceleration energy for
+    a given rise time); applied as the plant command with no feedback.
+
+    Parameters
+    ----------
+    u_ref : ndarray, shape (N,)
+        Reference command (V).
+    samples : int
+        Ramp length (>= 1; 1 = the reference itself).
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Ramped command (V).
+    """
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+    u = np.asarray(u_ref, dtype=float)
+    c = np.concatenate(([0.0], np.cumsum(u)))
+    k = np.arange(1, len(u) + 1)
+    lo = np.maximum(k - samples, 0)
+    # (moving average) u_r(k) = (1/L) sum_{j=k-L+1}^{k} u_ref(j), u_ref = 0 before the start
+    return (c[k] - c[lo]) / samples
 
 #: Controllers compared, in table order.
 CONTROLLERS: tuple[str, ...] = ("paper", "RLS + minimum variance", "fixed LQG (mid)",

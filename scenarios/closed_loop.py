@@ -51,8 +51,22 @@ def repeat_program(program: MotionProgram, cycles: int) -> tuple[MotionProgram, 
     return rep, events
 
 
-def run_open_loop(plant_params: PlantParameters, program: MotionProgram) -> dict[str, np.ndarray]:
+def _extension_list(extension: np.ndarray | None, n: int) -> list[float] | None:
+    if extension is None:
+        return None
+    ext = np.asarray(extension, dtype=float)
+    if ext.shape != (n,):
+        raise ValueError(f"extension must have one value per sample, shape ({n},), got {ext.shape}")
+    return [float(v) for v in ext]
+
+
+def run_open_loop(plant_params: PlantParameters, program: MotionProgram,
+                  extension: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Plant driven by ``u = u_ref``.
+
+    ``extension`` (optional, shape (N,)): the arm extension over each sample
+    interval (the arm moving in Z/Y during the run), set before the step
+    whenever it changes.
 
     Returns
     -------
@@ -66,9 +80,12 @@ def run_open_loop(plant_params: PlantParameters, program: MotionProgram) -> dict
     y = np.empty(n)
     vel = np.empty(n)
     pos = np.empty(n)
+    ext = _extension_list(extension, n)
     out = plant.outputs()
     for k in range(n):
         y[k], vel[k], pos[k] = out
+        if ext is not None and ext[k] != plant.arm_extension:
+            plant.set_arm_extension(ext[k])
         out = plant.step(u_ref[k], h)
     return {"t": np.arange(n) * h, "u": np.asarray(u_ref), "y": y, "velocity": vel, "position": pos}
 
@@ -77,8 +94,12 @@ def run_closed_loop(plant_params: PlantParameters, controller: Any, program: Mot
                     record: tuple[str, ...] = ("u_s", "u_c", "order", "order_test", "mode",
                                                "estimating", "abrupt_change", "y_pred2",
                                                "noise_mean", "residual", "identifiable"),
-                    exchange: str = "jacobi") -> dict[str, np.ndarray]:
+                    exchange: str = "jacobi",
+                    extension: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Plant in closed loop with ``controller`` (anything with ``step(y, u_ref, direction)``).
+
+    ``extension`` (optional, shape (N,)): arm extension per sample, as in
+    :func:`run_open_loop`.
 
     ``exchange="jacobi"`` (default) is the contract's timing: the ``u``
     computed from ``y(t_k)`` is applied over ``[t_k + h, t_k + 2h]`` (one
@@ -105,10 +126,13 @@ def run_closed_loop(plant_params: PlantParameters, controller: Any, program: Mot
     if exchange not in ("jacobi", "gauss-seidel"):
         raise ValueError(f"exchange must be 'jacobi' or 'gauss-seidel', got {exchange!r}")
     jacobi = exchange == "jacobi"
+    ext = _extension_list(extension, n)
     out = plant.outputs()
     step = controller.step
     u_prev = 0.0
     for k in range(n):
+        if ext is not None and ext[k] != plant.arm_extension:
+            plant.set_arm_extension(ext[k])
         yk, vel[k], pos[k] = out
         y[k] = yk
         o = step(yk, u_ref[k], dirs[k])

@@ -1,0 +1,233 @@
+"""Safety supervisor: the authority of the active correction (a project addition).
+
+The adaptive law is designed on an estimate; on a plant it has not learned
+well, its correction ``u_c`` can add vibration instead of removing it.  This
+part scales the correction by an *authority* ``alpha`` in [0, 1]
+(``u = sat(u_s + alpha u_c)``) and decides, every sample, whether the
+correction hurts.
+
+Hurt tests (any one trips the supervisor)
+-----------------------------------------
+* **limit**: the applied correction at its bound ``correction_limit`` on
+  ``safety_limit_run`` consecutive samples (a law that fights its bound is
+  not damping anything).
+* **growth in a passive phase**: while the smoothed reference ``u_s`` is
+  constant (at rest, or travelling at constant speed) the structure is
+  passive: without a correction its vibration energy can only decay (or
+  stay at a disturbance's level).  With EW energies of memory
+  ``_MEMORY`` samples, ``E_y(t)`` of ``y_c`` and ``E_u(t)`` of ``u_c``, and
+  their values ``_LAG`` samples earlier::
+
+      E_y(t) > g E_y(t - D) + c sigma^2    or    E_u(t) > g E_u(t - D) + c_u
+
+  (``g = safety_growth``, ``D = _LAG``, ``sigma^2`` the residual variance
+  of the identifier, ``c = _FLOOR``) on a sample whose authority is above 0
+  counts as hurt: the energy grew by more than ``g`` within ``D`` samples,
+  which for a passive structure only the correction can do (an unstable
+  loop of model + law on the real plant grows exponentially).
+
+Reaction and return
+-------------------
+On a trip the authority falls linearly to 0 within ``safety_fall_samples``
+samples and the supervisor is *tripped*: the controller re-identifies (the
+estimation window is opened again) and runs its transient mode.  The
+authority rises again, linearly over ``safety_rise_samples`` samples, only
+once (a) a model estimated *after* the trip is in use, (b) the controller
+is in its adaptive mode and (c) that model has shown predictive ability on
+recent data: the EW energy (memory 32) of its two-step prediction error
+``y_c(t) - yhat(t|t-2)`` is below ``safety_qualify_ratio`` times that of
+``y_c``, while ``y_c`` carries a vibration well above the noise floor
+(``E_y > _QUALIFY_FLOOR sigma^2``: on noise alone no model can show
+anything).  The supervisor starts tripped (cold start): no correction from
+a model that has not shown its predictive ability yet.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["SafetySettings", "SafetySupervisor"]
+
+#: Memory (samples) of the EW energies of the growth test.
+_MEMORY = 16.0
+#: Lag D (samples) of the growth test.
+_LAG = 32
+#: Noise-floor multiple c added to the y-energy growth threshold.
+_FLOOR = 4.0
+#: Memory (samples) of the energies of the qualification test.
+_Q_MEMORY = 32.0
+#: y_c must carry this many times the noise variance to qualify a model.
+_QUALIFY_FLOOR = 20.0
+#: Absolute floor (V^2) of the correction-energy growth threshold.
+_U_FLOOR = 1e-8
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """Settings of :class:`SafetySupervisor` (validated by ``ControllerParameters``).
+
+    Attributes
+    ----------
+    enabled : bool
+        False: authority 1 always, no tests (the former behaviour).
+    growth : float
+        Energy growth ratio ``g`` (> 1) within ``_LAG`` samples in a passive phase.
+    limit_run : int
+        Consecutive samples at the correction bound that count as hurt.
+    fall_samples, rise_samples : int
+        Samples for the authority to fall from 1 to 0 / rise from 0 to 1.
+    qualify_ratio : float
+        Largest 2-step prediction-error energy, relative to the energy of
+        ``y_c``, of a model allowed to take authority back.
+    """
+
+    enabled: bool = True
+    growth: float = 2.0
+    limit_run: int = 2
+    fall_samples: int = 4
+    rise_samples: int = 100
+    qualify_ratio: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not self.growth > 1.0:
+            raise ValueError(f"safety growth must be > 1, got {self.growth!r}")
+        for name in ("limit_run", "fall_samples", "rise_samples"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"safety {name} must be an integer >= 1, got {v!r}")
+        if not 0.0 < self.qualify_ratio:
+            raise ValueError(f"safety qualify_ratio must be > 0, got {self.qualify_ratio!r}")
+
+
+class SafetySupervisor:
+    """Authority of the correction (see the module docstring).
+
+    Parameters
+    ----------
+    settings : SafetySettings
+    """
+
+    _FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "eu", "qe", "qy", "pos",
+               "passive", "limit_count", "us_prev", "hurt")
+
+    def __init__(self, settings: SafetySettings) -> None:
+        self.s = settings
+        self.alpha = 0.0 if settings.enabled else 1.0
+        self.tripped = bool(settings.enabled)   # cold start: nothing shown yet
+        self.trips = 0
+        self.renewed = False      # a model was estimated since the last trip
+        self.ey = 0.0             # EW energy of y_c (memory _MEMORY)
+        self.eu = 0.0             # EW energy of u_c
+        self.qe = 0.0             # EW energy of the 2-step prediction error (memory _Q_MEMORY)
+        self.qy = 0.0             # EW energy of y_c (memory _Q_MEMORY)
+        self._ey_lag = [0.0] * _LAG
+        self._eu_lag = [0.0] * _LAG
+        self.pos = 0
+        self.passive = 0          # samples since u_s last changed
+        self.limit_count = 0
+        self.us_prev = 0.0
+        self.hurt = False
+
+    def model_renewed(self) -> None:
+        """Tell the supervisor that a newly estimated model is in use."""
+        self.renewed = True
+
+    def update(self, yc: float, e2: float, u_c: float, u_s: float, at_limit: bool,
+               adaptive: bool, noise_var: float) -> float:
+        """One sample; returns the authority for the next sample's correction.
+
+        Parameters
+        ----------
+        yc : float
+            Vibration with the measurement mean removed (V).
+        e2 : float
+            Two-step prediction error ``y_c(t) - yhat(t|t-2)`` of the model in use (V).
+        u_c : float
+            Correction applied this sample (V, after the authority and the bound).
+        u_s : float
+            Smoothed reference this sample (V).
+        at_limit : bool
+            ``|u_c|`` at ``correction_limit``.
+        adaptive : bool
+            The controller is in its adaptive mode (mode 1) with a model that
+            passed the stability check.
+        noise_var : float
+            Noise variance estimate ``sigma^2`` (V^2; 0 if unknown).
+
+        Returns
+        -------
+        float
+            Authority ``alpha`` in [0, 1].
+        """
+        s = self.s
+        if not s.enabled:
+            return 1.0
+        g = 1.0 / _MEMORY
+        self.ey += g * (yc * yc - self.ey)
+        self.eu += g * (u_c * u_c - self.eu)
+        gq = 1.0 / _Q_MEMORY
+        self.qe += gq * (e2 * e2 - self.qe)
+        self.qy += gq * (yc * yc - self.qy)
+        pos = self.pos
+        ey_old = self._ey_lag[pos]
+        eu_old = self._eu_lag[pos]
+        self._ey_lag[pos] = self.ey
+        self._eu_lag[pos] = self.eu
+        self.pos = (pos + 1) % _LAG
+        if u_s != self.us_prev:
+            self.passive = 0
+        else:
+            self.passive += 1
+        self.us_prev = u_s
+        self.limit_count = self.limit_count + 1 if at_limit else 0
+        hurt = False
+        if self.alpha > 0.0:
+            if self.limit_count >= s.limit_run:
+                hurt = True
+            elif self.passive >= _LAG:
+                floor = _FLOOR * max(noise_var, 0.0)
+                # a passive structure's energy cannot grow by g within _LAG samples
+                if (self.ey > s.growth * ey_old + floor
+                        or self.eu > s.growth * eu_old + _U_FLOOR):
+                    hurt = True
+        self.hurt = hurt
+        if hurt:
+            self.tripped = True
+            self.renewed = False
+            self.trips += 1
+        if self.tripped:
+            if (self.renewed and adaptive and self.qy > _QUALIFY_FLOOR * max(noise_var, 0.0)
+                    and self.qe < s.qualify_ratio * self.qy):
+                self.tripped = False
+        if self.tripped:
+            self.alpha = max(0.0, self.alpha - 1.0 / s.fall_samples)
+        elif adaptive:
+            self.alpha = min(1.0, self.alpha + 1.0 / s.rise_samples)
+        return self.alpha
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict[str, Any]:
+        """State as a dict of plain values (copies)."""
+        st = {k: getattr(self, k) for k in self._FIELDS}
+        st["ey_lag"] = list(self._ey_lag)
+        st["eu_lag"] = list(self._eu_lag)
+        return st
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state` output.
+
+        Raises
+        ------
+        ValueError
+            Missing keys or lag buffers of the wrong length.
+        """
+        missing = (set(self._FIELDS) | {"ey_lag", "eu_lag"}) - set(state)
+        if missing:
+            raise ValueError(f"safety state is missing keys {sorted(missing)}")
+        if len(state["ey_lag"]) != _LAG or len(state["eu_lag"]) != _LAG:
+            raise ValueError(f"safety state lag buffers must have {_LAG} entries")
+        for k in self._FIELDS:
+            setattr(self, k, state[k])
+        self.alpha = float(self.alpha)
+        self._ey_lag = [float(v) for v in state["ey_lag"]]
+        self._eu_lag = [float(v) for v in state["eu_lag"]]
