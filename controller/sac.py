@@ -751,10 +751,12 @@ class SupervisoryAdaptiveController:
         # 6. predictive law
         law = self._law
         u_c = 0.0
+        u_law = 0.0
         if (p.enable_control and law is not None and not stuck
                 and (self._mode == 1 or not p.supervise_transient)):
             # the authority of the safety supervisor (1 without it)
-            u_c = self.safety.alpha * law.control(x, u_s)
+            u_law = law.control(x, u_s)
+            u_c = self.safety.alpha * u_law
             lim = p.correction_limit
             if abs(u_c) >= lim:
                 u_c = lim if u_c > 0 else -lim
@@ -778,7 +780,7 @@ class SupervisoryAdaptiveController:
         self._ey += g * (yc * yc - self._ey)
         # safety supervisor: does the correction hurt? (authority for the next sample)
         if p.safety:
-            self.safety.update(yc, e2, u_c, u_s, abs(u_c) >= p.correction_limit,
+            self.safety.update(yc, e2, u_law, u_s, abs(u_c) >= p.correction_limit,
                                self._mode == 1 and self._model_ok, self._res_var)
             if self.safety.hurt:
                 self._since_trip = 0

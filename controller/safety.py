@@ -15,21 +15,31 @@ Hurt tests (any one trips the supervisor)
   constant (at rest, or travelling at constant speed) the structure is
   passive: without a correction its vibration energy can only decay (or
   stay at a disturbance's level).  With EW energies of memory
-  ``_MEMORY`` samples, ``E_y(t)`` of ``y_c`` and ``E_u(t)`` of ``u_c``, and
+  ``_MEMORY`` samples, ``E_y(t)`` of ``y_c`` and ``E_u(t)`` of the law's
+  command ``u_c`` (before the authority), and
   their values ``_LAG`` samples earlier::
 
-      E_y(t) > g E_y(t - D) + c sigma^2    or    E_u(t) > g E_u(t - D) + c_u
+      E_y(t) > g E_y(t - D) + c sigma^2
+      or (E_u(t) > g E_u(t - D) + c_u  and  E_y(t) > E_y(t - D) + c sigma^2)
 
   (``g = safety_growth``, ``D = _LAG``, ``sigma^2`` the residual variance
   of the identifier, ``c = _FLOOR``) on a sample whose authority is above 0
   counts as hurt: the energy grew by more than ``g`` within ``D`` samples,
   which for a passive structure only the correction can do (an unstable
-  loop of model + law on the real plant grows exponentially).
+  loop of model + law on the real plant grows exponentially); the second
+  test (the law's command growing while ``y`` does not decay, the law
+  having run for ``D`` samples) and a sustained growth over two lags in a
+  row (``E_y(t) > 1.2 E_y(t - D) + c sigma^2`` and ``E_y(t - D) > 1.2
+  E_y(t - 2D) + c sigma^2``) catch a slowly growing oscillation.
 
 Reaction and return
 -------------------
 On a trip the authority falls linearly to 0 within ``safety_fall_samples``
-samples and the supervisor is *tripped*: the controller re-identifies (the
+samples and the supervisor is *tripped*; the authority allowed from then on
+(the *ceiling*) is half the authority at which the correction hurt (a loop
+of plant and scaled law is stable for a small enough authority: the plant
+is passive), recovering linearly to 1 over ``_CEILING_RECOVERY`` samples
+(10 s at 400 Hz) without a trip.  While tripped the controller re-identifies (the
 estimation window is opened again) and runs its transient mode.  The
 authority rises again, linearly over ``safety_rise_samples`` samples, only
 once (a) a model estimated *after* the trip is in use, (b) the controller
@@ -60,6 +70,10 @@ _Q_MEMORY = 32.0
 _QUALIFY_FLOOR = 20.0
 #: Absolute floor (V^2) of the correction-energy growth threshold.
 _U_FLOOR = 1e-8
+#: Growth ratio per lag D of the sustained-growth test (two lags in a row).
+_SUSTAINED = 1.2
+#: Samples for the authority ceiling to recover from 0 to 1 after a trip.
+_CEILING_RECOVERY = 4000.0
 
 
 @dataclass(frozen=True)
@@ -108,7 +122,7 @@ class SafetySupervisor:
     """
 
     _FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "eu", "qe", "qy", "pos",
-               "passive", "limit_count", "us_prev", "hurt")
+               "passive", "limit_count", "active", "us_prev", "hurt", "ceiling")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -120,11 +134,13 @@ class SafetySupervisor:
         self.eu = 0.0             # EW energy of u_c
         self.qe = 0.0             # EW energy of the 2-step prediction error (memory _Q_MEMORY)
         self.qy = 0.0             # EW energy of y_c (memory _Q_MEMORY)
-        self._ey_lag = [0.0] * _LAG
+        self._ey_lag = [0.0] * (2 * _LAG)   # E_y of the last 2 D samples (ring)
         self._eu_lag = [0.0] * _LAG
+        self.ceiling = 1.0        # largest authority allowed (halved on each trip)
         self.pos = 0
         self.passive = 0          # samples since u_s last changed
         self.limit_count = 0
+        self.active = 0           # consecutive samples with a law command
         self.us_prev = 0.0
         self.hurt = False
 
@@ -143,7 +159,8 @@ class SafetySupervisor:
         e2 : float
             Two-step prediction error ``y_c(t) - yhat(t|t-2)`` of the model in use (V).
         u_c : float
-            Correction applied this sample (V, after the authority and the bound).
+            Correction of the law this sample (V, before the authority and the
+            bound: a rising authority is no growth of the law's command).
         u_s : float
             Smoothed reference this sample (V).
         at_limit : bool
@@ -169,17 +186,19 @@ class SafetySupervisor:
         self.qe += gq * (e2 * e2 - self.qe)
         self.qy += gq * (yc * yc - self.qy)
         pos = self.pos
-        ey_old = self._ey_lag[pos]
-        eu_old = self._eu_lag[pos]
+        ey_old2 = self._ey_lag[pos]                 # E_y(t - 2D)
+        ey_old = self._ey_lag[(pos + _LAG) % (2 * _LAG)]   # E_y(t - D)
+        eu_old = self._eu_lag[pos % _LAG]
         self._ey_lag[pos] = self.ey
-        self._eu_lag[pos] = self.eu
-        self.pos = (pos + 1) % _LAG
+        self._eu_lag[pos % _LAG] = self.eu
+        self.pos = (pos + 1) % (2 * _LAG)
         if u_s != self.us_prev:
             self.passive = 0
         else:
             self.passive += 1
         self.us_prev = u_s
         self.limit_count = self.limit_count + 1 if at_limit else 0
+        self.active = self.active + 1 if u_c != 0.0 else 0
         hurt = False
         if self.alpha > 0.0:
             if self.limit_count >= s.limit_run:
@@ -187,11 +206,21 @@ class SafetySupervisor:
             elif self.passive >= _LAG:
                 floor = _FLOOR * max(noise_var, 0.0)
                 # a passive structure's energy cannot grow by g within _LAG samples
+                # (the law's command growing while y does not decay: an oscillating loop)
                 if (self.ey > s.growth * ey_old + floor
-                        or self.eu > s.growth * eu_old + _U_FLOOR):
+                        or (self.active >= _LAG and self.eu > s.growth * eu_old + _U_FLOOR
+                            and self.ey > ey_old + floor)):
+                    hurt = True
+                elif (self.passive >= 2 * _LAG and self.ey > _SUSTAINED * ey_old + floor
+                      and ey_old > _SUSTAINED * ey_old2 + floor):
+                    # sustained growth over two lags: a slowly growing oscillation
                     hurt = True
         self.hurt = hurt
+        self.ceiling = min(1.0, self.ceiling + 1.0 / _CEILING_RECOVERY)
         if hurt:
+            if not self.tripped:
+                # the loop hurt at this authority: come back at half of it at most
+                self.ceiling = 0.5 * self.alpha
             self.tripped = True
             self.renewed = False
             self.trips += 1
@@ -202,7 +231,7 @@ class SafetySupervisor:
         if self.tripped:
             self.alpha = max(0.0, self.alpha - 1.0 / s.fall_samples)
         elif adaptive:
-            self.alpha = min(1.0, self.alpha + 1.0 / s.rise_samples)
+            self.alpha = min(self.ceiling, self.alpha + 1.0 / s.rise_samples)
         return self.alpha
 
     # ------------------------------------------------------------------ state
@@ -224,7 +253,7 @@ class SafetySupervisor:
         missing = (set(self._FIELDS) | {"ey_lag", "eu_lag"}) - set(state)
         if missing:
             raise ValueError(f"safety state is missing keys {sorted(missing)}")
-        if len(state["ey_lag"]) != _LAG or len(state["eu_lag"]) != _LAG:
+        if len(state["ey_lag"]) != 2 * _LAG or len(state["eu_lag"]) != _LAG:
             raise ValueError(f"safety state lag buffers must have {_LAG} entries")
         for k in self._FIELDS:
             setattr(self, k, state[k])
