@@ -14,23 +14,21 @@ Hurt tests (any one trips the supervisor)
 * **growth in a passive phase**: while the smoothed reference ``u_s`` is
   constant (at rest, or travelling at constant speed) the structure is
   passive: without a correction its vibration energy can only decay (or
-  stay at a disturbance's level).  With EW energies of memory
-  ``_MEMORY`` samples, ``E_y(t)`` of ``y_c`` and ``E_u(t)`` of the law's
-  command ``u_c`` (before the authority), and
-  their values ``_LAG`` samples earlier::
+  stay at a disturbance's level).  With block energies
+  ``B_k = sum y_c^2`` over consecutive blocks of ``D = _LAG`` samples, at
+  the end of each block::
 
-      E_y(t) > g E_y(t - D) + c sigma^2
-      or (E_u(t) > g E_u(t - D) + c_u  and  E_y(t) > E_y(t - D) + c sigma^2)
+      B_{k-j} > g B_{k-j-1} + c D sigma^2    for j = 0, 1, ..., _LAGS - 1
 
-  (``g = safety_growth``, ``D = _LAG``, ``sigma^2`` the residual variance
-  of the identifier, ``c = _FLOOR``) on a sample whose authority is above 0
-  counts as hurt: the energy grew by more than ``g`` within ``D`` samples,
-  which for a passive structure only the correction can do (an unstable
-  loop of model + law on the real plant grows exponentially); the second
-  test (the law's command growing while ``y`` does not decay, the law
-  having run for ``D`` samples) and a sustained growth over two lags in a
-  row (``E_y(t) > 1.2 E_y(t - D) + c sigma^2`` and ``E_y(t - D) > 1.2
-  E_y(t - 2D) + c sigma^2``) catch a slowly growing oscillation.
+  (``g = safety_growth``, ``sigma^2`` the residual variance of the
+  identifier, ``c = _FLOOR``), the blocks all in the passive phase and the
+  authority above 0, counts as hurt: the energy grew by more than ``g`` in
+  each of ``_LAGS`` consecutive blocks, which for a passive structure only
+  the correction can do (an unstable loop of model + law on the real plant
+  grows exponentially: a pole of modulus ``rho`` multiplies the block
+  energy by ``rho^(2D)``).  A disturbance does not: an impulse (a probe
+  touch) raises the energy in one or two blocks and then it decays, and a
+  stationary vibration that starts rises within two blocks and then stays.
 
 Reaction and return
 -------------------
@@ -58,20 +56,16 @@ from typing import Any
 
 __all__ = ["SafetySettings", "SafetySupervisor"]
 
-#: Memory (samples) of the EW energies of the growth test.
-_MEMORY = 16.0
-#: Lag D (samples) of the growth test.
-_LAG = 32
+#: Block length D (samples) of the growth test.
+_LAG = 24
+#: Consecutive block-to-block growths that count as hurt.
+_LAGS = 3
 #: Noise-floor multiple c added to the y-energy growth threshold.
 _FLOOR = 4.0
 #: Memory (samples) of the energies of the qualification test.
 _Q_MEMORY = 32.0
 #: y_c must carry this many times the noise variance to qualify a model.
 _QUALIFY_FLOOR = 20.0
-#: Absolute floor (V^2) of the correction-energy growth threshold.
-_U_FLOOR = 1e-8
-#: Growth ratio per lag D of the sustained-growth test (two lags in a row).
-_SUSTAINED = 1.2
 #: Samples for the authority ceiling to recover from 0 to 1 after a trip.
 _CEILING_RECOVERY = 4000.0
 
@@ -85,7 +79,8 @@ class SafetySettings:
     enabled : bool
         False: authority 1 always, no tests (the former behaviour).
     growth : float
-        Energy growth ratio ``g`` (> 1) within ``_LAG`` samples in a passive phase.
+        Energy growth ratio ``g`` (> 1) from one block of ``_LAG`` samples to
+        the next, in ``_LAGS`` consecutive blocks, in a passive phase.
     limit_run : int
         Consecutive samples at the correction bound that count as hurt.
     fall_samples, rise_samples : int
@@ -96,7 +91,7 @@ class SafetySettings:
     """
 
     enabled: bool = True
-    growth: float = 2.0
+    growth: float = 1.2
     limit_run: int = 2
     fall_samples: int = 4
     rise_samples: int = 100
@@ -121,8 +116,8 @@ class SafetySupervisor:
     settings : SafetySettings
     """
 
-    _FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "eu", "qe", "qy", "pos",
-               "passive", "limit_count", "active", "us_prev", "hurt", "ceiling")
+    _FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
+               "passive", "limit_count", "us_prev", "hurt", "ceiling")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -130,17 +125,15 @@ class SafetySupervisor:
         self.tripped = bool(settings.enabled)   # cold start: nothing shown yet
         self.trips = 0
         self.renewed = False      # a model was estimated since the last trip
-        self.ey = 0.0             # EW energy of y_c (memory _MEMORY)
-        self.eu = 0.0             # EW energy of u_c
+        self.ey = 0.0             # energy of y_c in the current block
+        self.block = 0            # samples in the current block
         self.qe = 0.0             # EW energy of the 2-step prediction error (memory _Q_MEMORY)
         self.qy = 0.0             # EW energy of y_c (memory _Q_MEMORY)
-        self._ey_lag = [0.0] * (2 * _LAG)   # E_y of the last 2 D samples (ring)
-        self._eu_lag = [0.0] * _LAG
+        self._ey_lag = [0.0] * (_LAGS + 1)   # the last _LAGS + 1 block energies (ring)
         self.ceiling = 1.0        # largest authority allowed (halved on each trip)
         self.pos = 0
         self.passive = 0          # samples since u_s last changed
         self.limit_count = 0
-        self.active = 0           # consecutive samples with a law command
         self.us_prev = 0.0
         self.hurt = False
 
@@ -159,8 +152,8 @@ class SafetySupervisor:
         e2 : float
             Two-step prediction error ``y_c(t) - yhat(t|t-2)`` of the model in use (V).
         u_c : float
-            Correction of the law this sample (V, before the authority and the
-            bound: a rising authority is no growth of the law's command).
+            Correction of the law this sample (V, before the authority; not
+            used by the tests, which judge ``y_c``).
         u_s : float
             Smoothed reference this sample (V).
         at_limit : bool
@@ -179,42 +172,36 @@ class SafetySupervisor:
         s = self.s
         if not s.enabled:
             return 1.0
-        g = 1.0 / _MEMORY
-        self.ey += g * (yc * yc - self.ey)
-        self.eu += g * (u_c * u_c - self.eu)
         gq = 1.0 / _Q_MEMORY
         self.qe += gq * (e2 * e2 - self.qe)
         self.qy += gq * (yc * yc - self.qy)
-        pos = self.pos
-        ey_old2 = self._ey_lag[pos]                 # E_y(t - 2D)
-        ey_old = self._ey_lag[(pos + _LAG) % (2 * _LAG)]   # E_y(t - D)
-        eu_old = self._eu_lag[pos % _LAG]
-        self._ey_lag[pos] = self.ey
-        self._eu_lag[pos % _LAG] = self.eu
-        self.pos = (pos + 1) % (2 * _LAG)
         if u_s != self.us_prev:
             self.passive = 0
         else:
             self.passive += 1
         self.us_prev = u_s
+        self.ey += yc * yc
+        self.block += 1
+        done = self.block >= _LAG
+        ring = self._ey_lag
+        if done:
+            ring[self.pos] = self.ey
+            self.pos = (self.pos + 1) % len(ring)
+            self.ey = 0.0
+            self.block = 0
         self.limit_count = self.limit_count + 1 if at_limit else 0
-        self.active = self.active + 1 if u_c != 0.0 else 0
         hurt = False
         if self.alpha > 0.0:
             if self.limit_count >= s.limit_run:
                 hurt = True
-            elif self.passive >= _LAG:
-                floor = _FLOOR * max(noise_var, 0.0)
-                # a passive structure's energy cannot grow by g within _LAG samples
-                # (the law's command growing while y does not decay: an oscillating loop)
-                if (self.ey > s.growth * ey_old + floor
-                        or (self.active >= _LAG and self.eu > s.growth * eu_old + _U_FLOOR
-                            and self.ey > ey_old + floor)):
-                    hurt = True
-                elif (self.passive >= 2 * _LAG and self.ey > _SUSTAINED * ey_old + floor
-                      and ey_old > _SUSTAINED * ey_old2 + floor):
-                    # sustained growth over two lags: a slowly growing oscillation
-                    hurt = True
+            elif done and self.passive >= len(ring) * _LAG:
+                floor = _FLOOR * _LAG * max(noise_var, 0.0)
+                # (growth) B_{k-j} > g B_{k-j-1} + c D sigma^2, j = 0.._LAGS-1:
+                # a passive structure's energy cannot grow block after block
+                n = len(ring)
+                p0 = self.pos - 1          # newest block
+                hurt = all(ring[(p0 - j) % n] > s.growth * ring[(p0 - j - 1) % n] + floor
+                           for j in range(_LAGS))
         self.hurt = hurt
         self.ceiling = min(1.0, self.ceiling + 1.0 / _CEILING_RECOVERY)
         if hurt:
@@ -239,7 +226,6 @@ class SafetySupervisor:
         """State as a dict of plain values (copies)."""
         st = {k: getattr(self, k) for k in self._FIELDS}
         st["ey_lag"] = list(self._ey_lag)
-        st["eu_lag"] = list(self._eu_lag)
         return st
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -250,13 +236,13 @@ class SafetySupervisor:
         ValueError
             Missing keys or lag buffers of the wrong length.
         """
-        missing = (set(self._FIELDS) | {"ey_lag", "eu_lag"}) - set(state)
+        missing = (set(self._FIELDS) | {"ey_lag"}) - set(state)
         if missing:
             raise ValueError(f"safety state is missing keys {sorted(missing)}")
-        if len(state["ey_lag"]) != 2 * _LAG or len(state["eu_lag"]) != _LAG:
-            raise ValueError(f"safety state lag buffers must have {_LAG} entries")
+        if len(state["ey_lag"]) != _LAGS + 1:
+            raise ValueError(f"safety state ey_lag must have {_LAGS + 1} entries, "
+                             f"got {len(state['ey_lag'])}")
         for k in self._FIELDS:
             setattr(self, k, state[k])
         self.alpha = float(self.alpha)
         self._ey_lag = [float(v) for v in state["ey_lag"]]
-        self._eu_lag = [float(v) for v in state["eu_lag"]]

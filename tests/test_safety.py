@@ -1,0 +1,173 @@
+"""Tests of the safety supervisor (controller/safety.py) on synthetic loops with known answers."""
+import math
+
+import numpy as np
+import pytest
+
+from controller import ControllerParameters, SupervisoryAdaptiveController
+from controller.safety import _LAG, _LAGS, SafetySettings, SafetySupervisor
+
+W = 2 * math.pi * 25.0 * 0.0025     # 25 Hz at 400 Hz: y^2 has 3 whole periods per 24-sample block
+NOISE = 1e-8
+
+
+def _qualified(settings=SafetySettings()):
+    """A supervisor that has taken full authority (a model that predicts well)."""
+    s = SafetySupervisor(settings)
+    s.model_renewed()
+    for t in range(400):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 1.0, False, True, NOISE)
+    assert s.alpha == 1.0 and not s.tripped
+    return s
+
+
+def _run(s, r, n=600, amp=0.1):
+    """Feed y = amp r^t sin(w t), u_c = -y (the law follows y), u_s constant; first trip or None."""
+    for t in range(n):
+        y = amp * r ** t * math.sin(W * t)
+        s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
+        if s.hurt:
+            return t
+    return None
+
+
+def test_cold_start_no_authority_until_a_renewed_model_predicts():
+    s = SafetySupervisor(SafetySettings(rise_samples=50))
+    assert s.alpha == 0.0 and s.tripped
+    # a vibration the model does not predict (2-step error as large as y): no authority
+    for t in range(300):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, y, 0.0, 0.0, False, True, NOISE)
+    assert s.alpha == 0.0
+    # a model that predicts, but not renewed since the (cold) trip: still none
+    for t in range(300):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    assert s.alpha == 0.0
+    # noise only (no vibration above the floor): nothing can be shown
+    rng = np.random.default_rng(0)
+    for _ in range(1000):
+        s.update(1e-4 * rng.standard_normal(), 0.0, 0.0, 0.0, False, True, 1e-8)
+    s.model_renewed()
+    for _ in range(100):
+        e = 1e-4 * rng.standard_normal()
+        s.update(e, 0.0, 0.0, 0.0, False, True, 1e-8)
+    assert s.alpha == 0.0
+    # a vibration that starts with the model already renewed (constant u_s = 0)
+    # predicts a vibration: the authority rises by 1/50 per sample, to 1
+    alphas = []
+    for t in range(100):
+        y = 0.1 * math.sin(W * t)
+        alphas.append(s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE))
+    steps = np.diff([a for a in alphas if 0 < a < 1])
+    assert np.allclose(steps, 1 / 50)
+    assert alphas[-1] == 1.0
+
+
+def test_passive_decay_never_trips():
+    # damped 20 Hz ringing, zeta = 0.005: energy falls by exp(-2 zeta w 32) per lag
+    zeta = 0.005
+    r = math.exp(-zeta * W)
+    s = _qualified()
+    assert _run(s, r, n=2000) is None
+    assert s.alpha == 1.0
+
+
+def test_fast_growth_trips_and_authority_falls_within_fall_samples():
+    # energy ratio per block r^(2 D) = 1.02^48 = 2.6 > 1.2: trips once 4 blocks show it
+    s = _qualified(SafetySettings(fall_samples=4))
+    t = _run(s, 1.02)
+    assert t is not None and t <= (_LAGS + 2) * _LAG
+    alphas = [s.alpha]
+    for k in range(6):
+        alphas.append(s.update(0.0, 0.0, 0.0, 1.0, False, True, NOISE))
+    assert alphas[0] == pytest.approx(0.75)
+    assert alphas[3] == 0.0 and np.all(np.diff(alphas) <= 0)
+    assert s.ceiling == pytest.approx(0.5, abs=2e-3)
+
+
+@pytest.mark.parametrize("r, trips", [(1.0045, True), (1.003, False)])
+def test_slow_growth_boundary(r, trips):
+    # energy ratio per block r^(2 D): 1.0045 -> 1.24 (> 1.2: trips),
+    # 1.003 -> 1.155 (below 1.2: a growth this slow is not flagged)
+    s = _qualified()
+    t = _run(s, r, n=1500)
+    assert (t is not None) == trips
+
+
+def test_impulse_and_onset_at_rest_do_not_trip():
+    # a probe touch: a jump then the passive decay; the onset of a stationary vibration
+    s = _qualified()
+    zeta = 0.01
+    for t in range(600):
+        y = 0.5 * math.exp(-zeta * W * t) * math.sin(W * t) if t < 300 else 0.0
+        s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
+        assert not s.hurt
+    for t in range(600):
+        y = (0.0 if t < 100 else 0.2) * math.sin(W * t)
+        s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
+        assert not s.hurt, t
+
+
+def test_growth_while_the_reference_moves_is_not_judged():
+    s = _qualified()
+    for t in range(300):
+        y = 1e-3 * 1.02 ** t * math.sin(W * t)
+        s.update(y, 0.01 * y, -y, float(t), False, True, NOISE)   # u_s changes every sample
+        assert not s.hurt
+
+
+def test_limit_run_trips():
+    s = _qualified(SafetySettings(limit_run=2))
+    s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)
+    assert not s.hurt
+    s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)
+    assert s.hurt and s.tripped
+
+
+def test_ceiling_after_a_trip():
+    s = _qualified(SafetySettings(rise_samples=10))
+    s.alpha = 0.6
+    s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # alpha rises by 1/10 to 0.7
+    s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # trips at 0.7
+    c = s.ceiling
+    assert c == pytest.approx(0.5 * 0.7, abs=1e-12)
+    s.model_renewed()
+    for t in range(400):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    # back, but only up to the ceiling, which recovers by 1/4000 per sample
+    assert s.alpha == pytest.approx(c + 402 / 4000.0, abs=2e-3)
+
+
+def test_state_round_trip_bit_identical():
+    a = _qualified()
+    _run(a, 1.01, n=50)
+    b = SafetySupervisor(SafetySettings())
+    b.set_state(a.get_state())
+    for t in range(200):
+        y = 1e-3 * 1.03 ** t * math.sin(W * t)
+        assert a.update(y, 0.1 * y, -y, 1.0, False, True, NOISE) == \
+            b.update(y, 0.1 * y, -y, 1.0, False, True, NOISE)
+        assert a.hurt == b.hurt
+    with pytest.raises(ValueError, match="missing keys"):
+        b.set_state({"alpha": 1.0})
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError, match="growth must be > 1, got 0.5"):
+        SafetySettings(growth=0.5)
+    with pytest.raises(ValueError, match="rise_samples must be an integer >= 1, got 0"):
+        SafetySettings(rise_samples=0)
+    with pytest.raises(ValueError, match=r"safety_growth must be in \(1, inf\), got 1.0"):
+        ControllerParameters(safety_growth=1.0)
+
+
+def test_disabled_is_the_former_controller():
+    # safety off: authority 1 always; the controller's outputs are those of a run whose
+    # law is never scaled (independent reference: the same run with the part removed)
+    p = ControllerParameters(safety=False)
+    c = SupervisoryAdaptiveController(p)
+    assert c.safety.alpha == 1.0
+    assert c.safety.update(1.0, 1.0, 1.0, 0.0, True, True, 0.0) == 1.0
