@@ -21,8 +21,8 @@ samples at 400 Hz), extended arm (``CMMPlant_extended``), plant seed 1:
 4. **plant FMU doStep in fmpy**: ``setReal(u)`` + ``doStep`` +
    ``getReal(y, velocity, position)``, fed with the closed-loop ``u``;
 5. **closed loop**: both FMUs under the fmpy master
-   :func:`scenarios.cosim.closed_loop` (the contract's Jacobi exchange, its default; recording ``u_s``,
-   ``u_c``, ``mode`` as :func:`scenarios.cosim.run_controlled` does), the
+   :func:`fmu_src.master.closed_loop` (the contract's Jacobi exchange, its default; recording ``u_s``,
+   ``u_c``, ``mode`` as :func:`fmu_src.master.run_controlled` does), the
    whole run timed (wall clock and the CPU time of the calling thread, in
    which both FMUs' Python code runs) and divided by the
    number of samples.
@@ -77,7 +77,7 @@ sys.path.insert(0, str(ROOT))
 
 from controller import ControllerParameters, DDSIdentifier, SupervisoryAdaptiveController  # noqa: E402
 from plant_models import CMMPlant, PlantParameters  # noqa: E402
-from scenarios import cosim  # noqa: E402
+from fmu_src import master as cosim  # noqa: E402
 from scenarios.closed_loop import repeat_program  # noqa: E402
 from scenarios.motion import MotionProgram  # noqa: E402
 
@@ -241,7 +241,7 @@ def bench_closed_loop(dist: Path, n_max: int, prog: MotionProgram,
     (``time.thread_time``; the FMUs' Python code runs in it), ``other_cpu``
     that of the process's other threads (OpenBLAS workers that spin after the
     plant's start-up matrix exponentials), ``result`` what
-    :func:`scenarios.cosim.closed_loop` returned.
+    :func:`fmu_src.master.closed_loop` returned.
     """
     plant = cosim.open_plant(dist, ARM, seed=SEED)
     ctl = cosim.open_controller(dist, controller_parameters(n_max).as_dict())
@@ -307,12 +307,12 @@ def closed_loop_breakdown(dist: Path, n_max: int, prog: MotionProgram) -> list:
 
 
 def _component(filename: str, func: str) -> str:
-    if filename.endswith("cosim.py"):
+    if filename.endswith("master.py"):
         if func in ("get", "set", "do_step"):
             # the FMU's Python code called from inside is profiled separately:
             # what remains is ctypes, the status forwarder and pythonfmu's C++
             return "FMI call overhead (ctypes + C wrappers; own time of cosim's port calls)"
-        return "master loop (scenarios/cosim.py closed_loop)"
+        return "master loop (fmu_src/master.py closed_loop)"
     if "fmi_base" in filename or filename.endswith("_slave.py") or "slave" in filename.rsplit("/", 1)[-1]:
         return "FMI adapter (fmi_base, *_slave)"
     if "/controller/" in filename:
@@ -411,10 +411,9 @@ def _rev() -> str:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                              text=True, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--", "controller", "plant_models",
-                                "fmu_src", "scenarios/cosim.py"], cwd=ROOT, capture_output=True,
+                                "fmu_src"], cwd=ROOT, capture_output=True,
                                text=True, check=True).stdout.strip()
-        return rev + (" + uncommitted changes in controller/, plant_models/, fmu_src/ or "
-                      "scenarios/cosim.py" if dirty else "")
+        return rev + (" + uncommitted changes in controller/, plant_models/ or fmu_src/" if dirty else "")
     except Exception:  # noqa: BLE001
         return "unknown"
 
@@ -501,7 +500,7 @@ def write_report(args, rows: dict, extra: dict, flat: dict, n: int, load0, load1
              f"n_init = min(12, N); {args.repeats} repeat(s), the median over the repeats is "
              "reported. Per-call columns: median µs per call over the run (mean = run total / "
              "samples in brackets). Closed loop: both FMUs under the fmpy master "
-             "`scenarios.cosim.closed_loop` (exchange "
+             "`fmu_src.master.closed_loop` (exchange "
              f"{inspect.signature(cosim.closed_loop).parameters['exchange'].default!r}, the "
              "default; recording u_s, u_c, mode), whole run timed.")
     L.append("")

@@ -4,7 +4,7 @@ The Python controller (:class:`controller.SupervisoryAdaptiveController`,
 default parameters) runs in closed loop with the Python plant
 (:class:`plant_models.CMMPlant`, extended arm), with the contract's exchange
 (the ``u`` computed from ``y(t_k)`` is applied over the next interval, as in
-:func:`scenarios.cosim.closed_loop`), over a motion program of
+:func:`fmu_src.master.closed_loop`), over a motion program of
 +X / -X moves repeated without end (6 s per cycle, 10 cycles per simulated
 minute, so every minute sees exactly the same motion).  An uncontrolled plant
 with the same seed (``u = u_ref``) runs alongside as the reference.
@@ -43,7 +43,7 @@ Usage::
 
 ``--fmu DIST`` runs the same program with the FMUs of ``DIST``
 (``CMMPlant.fmu`` and ``SupervisoryAdaptiveController.fmu``, fmpy master of
-:mod:`scenarios.cosim`); the identifier is then checked once per simulated
+:mod:`fmu_src.master`); the identifier is then checked once per simulated
 minute from the serialized FMU state (decoded with
 :mod:`fmu_src.state_codec`): its information matrix ``S`` and, as above,
 finiteness, J per minute and memory.
@@ -271,7 +271,7 @@ def _fmu_ident(raw: bytes) -> dict[str, Any]:
 def long_run_fmu(dist: Path, minutes: int = 10, seed: int = 0, arm_extension: float = 1.0,
                  progress: bool = True) -> dict[str, Any]:
     """The long run through the FMUs (see the module docstring); same keys as :func:`long_run`."""
-    from scenarios import cosim
+    from fmu_src import master as cosim
 
     params = ControllerParameters()
     h = params.sample_period

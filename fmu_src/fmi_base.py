@@ -7,8 +7,7 @@ variables from that table, writes a complete ``modelDescription.xml`` from it
 by FMI name, and leaves to a subclass only the model calls
 (``_build_model``, ``_model_outputs``, ``_model_step``, ``_apply_tunable``).
 
-It also works around the faults of pythonfmu 0.7.0's C++ wrapper (see
-``/work/shared/pythonfmu-notes.md``):
+It also works around these faults of pythonfmu 0.7.0's C++ wrapper:
 
 - A Python exception in any FMI call becomes ``fmi2Fatal`` and the wrapper then
   releases the instance's Python objects while still using them. Every entry
@@ -76,6 +75,8 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.variables import Boolean, Integer, Real, String
 
 from fmu_src import state_codec as _codec
+from fmu_src.validation import check_choice
+from fmu_src.validation import check_value as _check_value
 
 #: SI base-unit exponents of the units the variable tables may use.
 UNIT_DEFINITIONS: dict[str, dict[str, int]] = {
@@ -187,15 +188,9 @@ class VarSpec:
     initial: Optional[str] = None
 
     def __post_init__(self) -> None:
-        if self.type not in _TYPES:
-            raise ValueError(f"variable {self.name}: type must be one of {_TYPES}, got {self.type!r}")
-        if self.causality not in _CAUSALITIES:
-            raise ValueError(
-                f"variable {self.name}: causality must be one of {_CAUSALITIES}, got {self.causality!r}")
-        if self.variability not in _VARIABILITIES:
-            raise ValueError(
-                f"variable {self.name}: variability must be one of {_VARIABILITIES}, "
-                f"got {self.variability!r}")
+        check_choice(f"variable {self.name}: type", self.type, _TYPES)
+        check_choice(f"variable {self.name}: causality", self.causality, _CAUSALITIES)
+        check_choice(f"variable {self.name}: variability", self.variability, _VARIABILITIES)
         if not self.description:
             raise ValueError(f"variable {self.name}: description must be non-empty")
         if self.causality in ("parameter", "input") and self.start is None:
@@ -205,9 +200,8 @@ class VarSpec:
                 f"variable {self.name}: a parameter must be fixed or tunable, got {self.variability!r}")
         if self.type != "Real" and self.variability == "continuous":
             raise ValueError(f"variable {self.name}: a {self.type} cannot be continuous")
-        if self.unit is not None and self.unit not in UNIT_DEFINITIONS:
-            raise ValueError(
-                f"variable {self.name}: unit must be one of {sorted(UNIT_DEFINITIONS)}, got {self.unit!r}")
+        if self.unit is not None:
+            check_choice(f"variable {self.name}: unit", self.unit, sorted(UNIT_DEFINITIONS))
         if self.type == "Real" and self.unit is None:
             raise ValueError(f"variable {self.name}: a Real needs a unit")
         if self.start is not None:
@@ -220,31 +214,9 @@ class VarSpec:
         ------
         ValueError, TypeError
             If the value has the wrong type, is not finite (Real) or is out of
-            ``[min, max]``.
+            ``[min, max]`` (see :func:`fmu_src.validation.check_value`).
         """
-        if self.type == "Real":
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TypeError(f"{self.name} must be a real number, got {value!r}")
-            v = float(value)
-            if not math.isfinite(v):
-                raise ValueError(f"{self.name} must be finite, got {v!r}")
-        elif self.type == "Integer":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise TypeError(f"{self.name} must be an integer, got {value!r}")
-            v = int(value)
-        elif self.type == "Boolean":
-            if not isinstance(value, (bool, int)):
-                raise TypeError(f"{self.name} must be a boolean, got {value!r}")
-            v = bool(value)
-        else:
-            if not isinstance(value, str):
-                raise TypeError(f"{self.name} must be a string, got {value!r}")
-            v = value
-        if self.min is not None and v < self.min:
-            raise ValueError(f"{self.name} must be >= {self.min!r}, got {v!r}")
-        if self.max is not None and v > self.max:
-            raise ValueError(f"{self.name} must be <= {self.max!r}, got {v!r}")
-        return v
+        return _check_value(self.name, self.type, value, self.min, self.max)
 
 
 @dataclass(frozen=True)

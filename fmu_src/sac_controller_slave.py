@@ -4,7 +4,7 @@ One variable table (:func:`controller_variables`), built from the
 controller's own parameter table :data:`controller.parameters.PARAMETER_SPECS`
 (nothing duplicated here), and one adapter class
 (:class:`SacControllerSlave`). :func:`fmu_specs` gives the single FMU
-``SupervisoryAdaptiveController`` of ``../shared/CONTRACT.md`` at a build
+``SupervisoryAdaptiveController`` (the project's interface contract) at a build
 capacity ``n_max`` (``sac-fmu build --n-max 12``): outputs ``a[1]..a[N]``,
 ``b[0]..b[N-1]``, ``loss[1]..loss[N]`` with ``N = n_max``; the parameter
 ``n_max`` (and ``n_init``) is bounded by that capacity.
@@ -33,6 +33,7 @@ from typing import Any, Mapping, Optional
 from pythonfmu.enums import Fmi2Status
 
 from fmu_src.fmi_base import FmuSpec, ThinSlave, VarSpec
+from fmu_src.validation import check_integer, check_real
 
 #: Project packages bundled in the controller FMU.
 PACKAGES = ("controller",)
@@ -94,7 +95,11 @@ def _parameter_rows(n_max: int) -> list:
         text = p.description
         if p.unit in ("sample", "sigma", "V^2"):
             text += f" [{p.unit}]"
-        if typ != "Boolean":
+        if p.name in ("n_max", "n_init"):
+            # the declared range, not the controller's N_MAX_LIMIT
+            text += (f"; allowed [{p.min}, {hi}] (the FMU's build capacity; "
+                     "`sac-fmu build --n-max N` builds another)")
+        elif typ != "Boolean":
             text += f"; allowed {p.range_text()}"
         if typ == "Real":
             default = float(default)
@@ -221,12 +226,8 @@ class SacControllerSlave(ThinSlave):
         if type(value) is float and var.type == "Real":
             return value
         if var.type == "Integer":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise TypeError(f"{var.name} must be an integer, got {value!r}")
-            return int(value)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f"{var.name} must be a real number, got {value!r}")
-        return float(value)
+            return check_integer(var.name, value)
+        return check_real(var.name, value, finite=False)
 
     def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> Optional[Mapping]:
         y = inputs["y"]

@@ -37,6 +37,8 @@ from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
+from fmu_src.validation import UsageError, check_number, require_fmu
+
 _NS = {
     "xmlns:ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "xmlns:ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -163,6 +165,11 @@ def _output_types(fmu: Path, names: Sequence[str]) -> dict[str, str]:
     return types
 
 
+def check_stop_time(stop_time: float) -> float:
+    """``stop_time`` if it is a finite time > 0 s (else :class:`~fmu_src.validation.UsageError`)."""
+    return check_number("stop_time", stop_time, lo=0.0, lo_open=True, unit="s", error=UsageError)
+
+
 def write_closed_loop_ssp(out: Path, controller_fmu: Path, plant_fmu: Path,
                           stop_time: float = 2.0,
                           controller_parameters: Optional[Mapping[str, Any]] = None,
@@ -199,17 +206,18 @@ def write_closed_loop_ssp(out: Path, controller_fmu: Path, plant_fmu: Path,
 
     Raises
     ------
-    FileNotFoundError
-        An FMU does not exist.
+    fmu_src.validation.MissingFmuError
+        An FMU does not exist (a :class:`FileNotFoundError`).
+    fmu_src.validation.UsageError
+        ``stop_time`` is not a finite time > 0.
     KeyError
         A name in ``controller_outputs`` / ``plant_outputs`` is not an output
         of that FMU.
     """
     out = Path(out)
-    controller_fmu, plant_fmu = Path(controller_fmu), Path(plant_fmu)
-    for f in (controller_fmu, plant_fmu):
-        if not f.is_file():
-            raise FileNotFoundError(f"FMU {f} not found (run sac-fmu build first)")
+    check_stop_time(stop_time)
+    controller_fmu = require_fmu(controller_fmu)
+    plant_fmu = require_fmu(plant_fmu, prefix="CMMPlant")
     extra = [_output_types(controller_fmu, controller_outputs),
              _output_types(plant_fmu, plant_outputs)]
     out.parent.mkdir(parents=True, exist_ok=True)

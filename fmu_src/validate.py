@@ -3,17 +3,17 @@
 :func:`validate_fmu_file` runs, for one ``.fmu`` file:
 
 1. ``fmpy.validation.validate_fmu`` (modelDescription problems);
-2. a short co-simulation in fmpy (``FMU2Slave``; deterministic inputs);
+2. a short co-simulation in fmpy (deterministic inputs, :func:`input_signals`);
 3. ``getFMUstate`` / ``setFMUstate`` round trip, twice: the run continues
    bit-identically both times;
 4. ``serializeFMUstate`` (twice: same bytes) and ``deSerializeFMUstate`` into a
    fresh instance: it continues bit-identically;
 5. the serialized state written to a file and restored in a new process: it
    continues bit-identically;
-6. corrupted, foreign and garbage bytes: rejected with a non-OK status
-   (at ``deSerializeFMUstate``/``setFMUstate`` when the FMU has the status
-   forwarder, otherwise by refusing the next ``doStep``), an error log line,
-   the state unchanged, the process alive;
+6. corrupted, foreign, garbage and truncated bytes: rejected with a non-OK
+   status (at ``deSerializeFMUstate``/``setFMUstate`` when the FMU has the
+   status forwarder, otherwise by refusing the next ``doStep``), an error
+   log line, the state unchanged, the process alive;
 7. two instances stepped alternately in one process: each equals the run of a
    single instance;
 8. for an FMU that cannot handle variable step sizes: a step of twice the
@@ -22,21 +22,28 @@
 9. the same run in libcosim (libcosimpy, fixed step in integer ns), with the
    outputs compared with fmpy's.
 
-Steps 2-9 run in a child process, so that a crash of the FMU is reported as a
-failed check instead of killing the caller.
+Checks 2-9 run in a child process (``python -m fmu_src.validate FMU
+--worker``), so that a crash of the FMU is reported as a failed check
+instead of killing the caller. Every run goes through the project's master
+(:func:`fmu_src.master.drive`, :func:`fmu_src.master.run_libcosim`).
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import subprocess
 import sys
+import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
+
+from fmu_src.master import FmuInstance, drive, instantiate_logged, run_libcosim  # noqa: F401
+from fmu_src.validation import UsageError
 
 #: Number of communication steps of each validation segment.
 N_STEPS = 100
@@ -118,305 +125,251 @@ def _bits(rows: Sequence[Sequence[float]]) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64).view(np.uint64)
 
 
-class _Logs:
-    """Collects FMU log messages of an fmpy instance."""
+def _same(*runs: Sequence[Sequence[float]]) -> bool:
+    """All runs bit-identical."""
+    first = _bits(runs[0])
+    return all(np.array_equal(first, _bits(r)) for r in runs[1:])
 
-    def __init__(self) -> None:
-        self.messages: list = []
 
-
-def instantiate_logged(md: Any, unzipdir: str, name: str,
-                       log: Callable[[str, int, str], None]) -> Any:
-    """An fmpy ``FMU2Slave`` instantiated with a logger, after ``setupExperiment(0)``.
+class _Session:
+    """One FMU under validation: its inputs, instances, log and runs.
 
     Parameters
     ----------
-    md : fmpy ModelDescription
-        The FMU's model description.
+    path : Path
+        The ``.fmu`` file.
     unzipdir : str
-        Folder of the extracted FMU.
-    name : str
-        Instance name.
-    log : callable
-        ``log(instance_name, status, message)`` for every FMU log message.
-        fmpy's native logger proxy keeps one Python logger per process: the
-        latest instance's ``log`` receives the messages of every instance,
-        so filter by ``instance_name`` when several are alive.
-
-    Returns
-    -------
-    fmpy.fmi2.FMU2Slave
-        In the instantiated state (initialization mode not yet entered).
+        A folder to extract it to (shared by the instances).
     """
-    from ctypes import byref
 
-    from fmpy import fmi2 as f2
-    from fmpy.fmi2 import FMU2Slave
+    def __init__(self, path: Path, unzipdir: str) -> None:
+        from fmpy import extract, read_model_description
 
-    cb = f2.fmi2CallbackFunctions()
+        self.path = Path(path)
+        self.md = read_model_description(str(path))
+        de = self.md.defaultExperiment
+        self.h = float(de.stepSize) if de is not None and de.stepSize else 0.0025
+        self.n = N_STEPS
+        self.inputs = input_signals(self.md, 3 * self.n + 2)
+        self.outputs = [v.name for v in self.md.modelVariables
+                        if v.causality == "output" and v.type == "Real"]
+        self.unzipdir = extract(str(path), unzipdir=unzipdir)
+        self.logs: list = []  # (status, message) of every instance
 
-    def logger(env, instance, status, category, message):
-        log(instance.decode("utf-8", "replace") if instance else "", int(status),
-            message.decode("utf-8", "replace") if message else "")
+    def new(self, name: str) -> FmuInstance:
+        """A fresh, initialised instance logging into :attr:`logs`."""
+        return FmuInstance(self.path, name, unzipdir=self.unzipdir,
+                           log=lambda inst, status, msg: self.logs.append((status, msg)))
 
-    cb.logger = f2.fmi2CallbackLoggerTYPE(logger)
-    cb.allocateMemory = f2.fmi2CallbackAllocateMemoryTYPE(f2.calloc)
-    cb.freeMemory = f2.fmi2CallbackFreeMemoryTYPE(f2.free)
-    try:
-        from fmpy.logging import addLoggerProxy
+    def run(self, inst: FmuInstance, k0: int, n: int) -> list:
+        """Steps ``k0 .. k0 + n - 1`` from ``t = k0 h``; the Real outputs after each."""
+        inst.time = k0 * self.h
+        return drive(inst, self.inputs, self.outputs, self.h, k0, n).tolist()
 
-        addLoggerProxy(byref(cb))
-    except Exception:  # noqa: BLE001 - messages then arrive unformatted
-        pass
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-    fmu._sac_callbacks = cb  # keep the ctypes callbacks alive
-    fmu.instantiate(callbacks=cb, loggingOn=True)
-    fmu.setupExperiment(startTime=0.0)
-    return fmu
+    def set_inputs(self, inst: FmuInstance, k: int) -> None:
+        """Set the inputs of step ``k`` without stepping."""
+        inst.set({name: vals[k] for name, vals in self.inputs.items()})
 
-
-def _fmpy_instance(path: Path, unzipdir: str, md: Any, name: str, logs: _Logs):
-    fmu = instantiate_logged(md, unzipdir, name,
-                             lambda inst, status, msg: logs.messages.append((status, msg)))
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    return fmu
+    def rejected_since(self, nlog: int) -> bool:
+        """An error was logged after the first ``nlog`` messages."""
+        return any(st >= 3 for st, _ in self.logs[nlog:])
 
 
-class _Runner:
-    """Drives one fmpy instance with the test inputs."""
-
-    def __init__(self, md: Any, inputs: dict, h: float) -> None:
-        self.md = md
-        self.h = h
-        self.inputs = inputs
-        self.vars = {v.name: v for v in md.modelVariables}
-        self.outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
-        self.out_vr = [v.valueReference for v in self.outs]
-
-    def set_inputs(self, fmu: Any, k: int) -> None:
-        for name, vals in self.inputs.items():
-            v = self.vars[name]
-            if v.type == "Real":
-                fmu.setReal([v.valueReference], [vals[k]])
-            elif v.type == "Integer":
-                fmu.setInteger([v.valueReference], [vals[k]])
-            else:
-                fmu.setBoolean([v.valueReference], [vals[k]])
-
-    def run(self, fmu: Any, k0: int, n: int) -> list:
-        rows = []
-        for k in range(k0, k0 + n):
-            self.set_inputs(fmu, k)
-            fmu.doStep(k * self.h, self.h)
-            rows.append(fmu.getReal(self.out_vr))
-        return rows
-
-
-def _worker(path: Path) -> dict:
-    """Checks 2-6 (run in a child process); returns checks and timings."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi1 import FMICallException
-
-    from fmu_src import state_codec
-
-    checks: list = []
-    timings: dict = {}
-    md = read_model_description(str(path))
-    h = float(md.defaultExperiment.stepSize) if md.defaultExperiment and \
-        md.defaultExperiment.stepSize else 0.0025
-    n = N_STEPS
-    inputs = input_signals(md, 3 * n + 2)
-    run = _Runner(md, inputs, h)
-    unzipdir = extract(str(path))
-    logs = _Logs()
-
-    # 2. co-simulation in fmpy
-    fmu = _fmpy_instance(path, unzipdir, md, "validate_a", logs)
+# ---------------------------------------------------------------------------- checks 2-9
+def check_cosimulation(s: _Session, fmu: FmuInstance) -> tuple[Check, list, float]:
+    """2. ``n`` steps in fmpy: finite outputs. Returns the check, the rows, µs per step."""
     t0 = time.perf_counter()
-    first = run.run(fmu, 0, n)
-    timings["us_per_step_fmpy"] = (time.perf_counter() - t0) / n * 1e6
-    finite = bool(np.all(np.isfinite(np.asarray(first, dtype=float))))
-    checks.append(dict(name=f"co-simulation in fmpy ({n} steps of {h!r} s)", ok=finite,
-                       detail="" if finite else "non-finite outputs"))
+    rows = s.run(fmu, 0, s.n)
+    us = (time.perf_counter() - t0) / s.n * 1e6
+    finite = bool(np.all(np.isfinite(np.asarray(rows, dtype=float))))
+    return (Check(f"co-simulation in fmpy ({s.n} steps of {s.h!r} s)", finite,
+                  "" if finite else "non-finite outputs"), rows, us)
 
-    # 3. get/set state round trip, twice
-    state = fmu.getFMUstate()
-    seg_a = run.run(fmu, n, n)
-    fmu.setFMUstate(state)
-    seg_b = run.run(fmu, n, n)
-    fmu.setFMUstate(state)
-    seg_b2 = run.run(fmu, n, n)
-    same = bool(np.array_equal(_bits(seg_a), _bits(seg_b))
-                and np.array_equal(_bits(seg_a), _bits(seg_b2)))
-    checks.append(dict(name="getFMUstate/setFMUstate: set twice, continues bit-identically", ok=same,
-                       detail="" if same else "outputs differ after setFMUstate"))
 
-    # 4. serialize / deserialize into a fresh instance
-    raw1 = bytes(fmu.serializeFMUstate(state))
-    raw2 = bytes(fmu.serializeFMUstate(state))
-    fresh = _fmpy_instance(path, unzipdir, md, "validate_b", logs)
-    st2 = fresh.deSerializeFMUstate(raw1)
-    fresh.setFMUstate(st2)
-    seg_c = run.run(fresh, n, n)
-    same = raw1 == raw2 and bool(np.array_equal(_bits(seg_a), _bits(seg_c)))
-    checks.append(dict(
-        name="serializeFMUstate/deSerializeFMUstate into a fresh instance: continues "
-             "bit-identically", ok=same,
-        detail=f"{len(raw1)} bytes" if same else
-        ("serialization not deterministic" if raw1 != raw2 else "outputs differ")))
-    fresh.freeFMUstate(st2)
-    fresh.terminate()
-    fresh.freeInstance()
+def check_state_round_trip(s: _Session, fmu: FmuInstance) -> tuple[Check, Any, list]:
+    """3. get the state, run, set it twice: both reruns equal the first run.
 
-    # 5. serialized to a file, restored in a new process
-    import tempfile
+    Returns the check, the state (at sample ``n``) and the run from it.
+    """
+    state = fmu.fmu.getFMUstate()
+    seg_a = s.run(fmu, s.n, s.n)
+    fmu.fmu.setFMUstate(state)
+    seg_b = s.run(fmu, s.n, s.n)
+    fmu.fmu.setFMUstate(state)
+    seg_b2 = s.run(fmu, s.n, s.n)
+    same = _same(seg_a, seg_b, seg_b2)
+    return (Check("getFMUstate/setFMUstate: set twice, continues bit-identically", same,
+                  "" if same else "outputs differ after setFMUstate"), state, seg_a)
 
+
+def check_serialization(s: _Session, fmu: FmuInstance, state: Any,
+                        seg_a: list) -> tuple[Check, bytes]:
+    """4. serialize twice (same bytes), deserialize into a fresh instance: it continues as ``seg_a``."""
+    raw1 = bytes(fmu.fmu.serializeFMUstate(state))
+    raw2 = bytes(fmu.fmu.serializeFMUstate(state))
+    with s.new("validate_b") as fresh:
+        st2 = fresh.fmu.deSerializeFMUstate(raw1)
+        fresh.fmu.setFMUstate(st2)
+        seg_c = s.run(fresh, s.n, s.n)
+        fresh.fmu.freeFMUstate(st2)
+    same = raw1 == raw2 and _same(seg_a, seg_c)
+    detail = (f"{len(raw1)} bytes" if same else
+              "serialization not deterministic" if raw1 != raw2 else "outputs differ")
+    return (Check("serializeFMUstate/deSerializeFMUstate into a fresh instance: continues "
+                  "bit-identically", same, detail), raw1)
+
+
+def check_restore_in_new_process(s: _Session, raw: bytes, seg_a: list) -> Check:
+    """5. the serialized state restored from a file by another Python process."""
     with tempfile.TemporaryDirectory(prefix="sacfmu_validate_") as td:
         blob_file = Path(td) / "state.bin"
-        blob_file.write_bytes(raw1)
-        r = subprocess.run([sys.executable, "-m", "fmu_src.validate", "--restore", str(path),
-                            str(blob_file), str(n)], capture_output=True, text=True, timeout=300)
+        blob_file.write_bytes(raw)
+        r = subprocess.run([sys.executable, "-m", "fmu_src.validate", str(s.path), "--restore",
+                            str(blob_file)], capture_output=True, text=True, timeout=300)
+    name = "serialized state restored from a file in a new process: continues bit-identically"
     try:
         hexrows = json.loads(r.stdout.strip().splitlines()[-1])
         rows = np.array([[int(x, 16) for x in row] for row in hexrows], dtype=np.uint64)
-        same = r.returncode == 0 and bool(np.array_equal(rows, _bits(seg_a)))
-        detail = "" if same else "outputs differ in the new process"
-    except (IndexError, ValueError) as exc:
-        same, detail = False, f"restore process failed ({r.returncode}): {r.stderr.strip()[-400:]}"
-    checks.append(dict(name="serialized state restored from a file in a new process: continues "
-                            "bit-identically", ok=same, detail=detail))
+    except (IndexError, ValueError):
+        return Check(name, False, f"restore process failed ({r.returncode}): "
+                                  f"{r.stderr.strip()[-400:]}")
+    same = r.returncode == 0 and bool(np.array_equal(rows, _bits(seg_a)))
+    return Check(name, same, "" if same else "outputs differ in the new process")
 
-    # 6. corrupted and foreign bytes
-    bad = bytearray(raw1)
+
+def _reject(s: _Session, fmu: FmuInstance, blob: bytes) -> str:
+    """Where ``blob`` was refused (``""``: accepted) when set as the state of ``fmu``."""
+    from fmpy.fmi1 import FMICallException
+
+    try:
+        st = fmu.fmu.deSerializeFMUstate(blob)
+    except FMICallException as exc:
+        return f"deSerializeFMUstate status {exc.status}"
+    try:
+        fmu.fmu.setFMUstate(st)
+    except FMICallException as exc:
+        return f"setFMUstate status {exc.status}"
+    finally:
+        fmu.fmu.freeFMUstate(st)
+    # no status forwarder: the error is latched, the next doStep refused
+    s.set_inputs(fmu, s.n)
+    try:
+        fmu.fmu.doStep(s.n * s.h, s.h)
+    except FMICallException as exc:
+        return f"next doStep refused, status {exc.status}"
+    return ""
+
+
+def check_bad_bytes(s: _Session, fmu: FmuInstance, state: Any, raw: bytes,
+                    seg_a: list) -> Check:
+    """6. corrupted, foreign, garbage and truncated bytes: refused, logged, state unchanged."""
+    from fmu_src import state_codec
+
+    bad = bytearray(raw)
     bad[len(bad) // 2] ^= 0x10
-    mid = md.coSimulation.modelIdentifier
-    foreign = state_codec.encode_state({"x": 1.0}, mid + "_other", "0" * 20)
+    foreign = state_codec.encode_state({"x": 1.0}, s.md.coSimulation.modelIdentifier + "_other",
+                                       "0" * 20)
     outcomes = []
     for label, blob in (("corrupted", bytes(bad)), ("foreign", foreign), ("garbage", b"\x00" * 7),
-                        ("truncated", raw1[:-1])):
-        fmu.setFMUstate(state)
-        nlog = len(logs.messages)
-        at = ""
-        try:
-            s = fmu.deSerializeFMUstate(blob)
-        except FMICallException as exc:
-            s, at = None, f"deSerializeFMUstate status {exc.status}"
-        if s is not None:
-            try:
-                fmu.setFMUstate(s)
-            except FMICallException as exc:
-                at = f"setFMUstate status {exc.status}"
-            fmu.freeFMUstate(s)
-        if not at:
-            # no status forwarder: the error is latched, the next doStep refused
-            run.set_inputs(fmu, n)
-            try:
-                fmu.doStep(n * h, h)
-            except FMICallException as exc:
-                at = f"next doStep refused, status {exc.status}"
-        logged = any(st >= 3 for st, _ in logs.messages[nlog:])
-        seg = run.run(fmu, n, n)  # the state must be the one set before the bad bytes
-        unchanged = bool(np.array_equal(_bits(seg), _bits(seg_a)))
+                        ("truncated", raw[:-1])):
+        fmu.fmu.setFMUstate(state)
+        nlog = len(s.logs)
+        at = _reject(s, fmu, blob)
+        logged = s.rejected_since(nlog)
+        # the state must be the one set before the bad bytes
+        unchanged = _same(s.run(fmu, s.n, s.n), seg_a)
         outcomes.append((label, f"{at or 'NOT rejected'}, logged={logged}, "
                                 f"unchanged={unchanged}", bool(at) and logged and unchanged))
-    ok = all(o[2] for o in outcomes)
-    checks.append(dict(name="corrupted/foreign bytes rejected, state unchanged, process alive",
-                       ok=ok, detail="; ".join(f"{a}: {b}" for a, b, _ in outcomes)))
-    fmu.freeFMUstate(state)
-    fmu.terminate()
-    fmu.freeInstance()
+    return Check("corrupted/foreign bytes rejected, state unchanged, process alive",
+                 all(o[2] for o in outcomes), "; ".join(f"{a}: {b}" for a, b, _ in outcomes))
 
-    # 7. two instances, stepped alternately
-    f1 = _fmpy_instance(path, unzipdir, md, "validate_c", logs)
-    f2 = _fmpy_instance(path, unzipdir, md, "validate_d", logs)
-    r1, r2 = [], []
-    for k in range(n):
-        r1 += run.run(f1, k, 1)
-        r2 += run.run(f2, k, 1)
-    same = bool(np.array_equal(_bits(r1), _bits(first)) and np.array_equal(_bits(r2), _bits(first)))
-    checks.append(dict(name="two instances in one process do not disturb each other", ok=same,
-                       detail="" if same else "alternately stepped instances differ from one alone"))
 
-    # 8. a step other than the default step, for a fixed-step FMU
-    if md.coSimulation.canHandleVariableCommunicationStepSize is False or \
-            str(md.coSimulation.canHandleVariableCommunicationStepSize).lower() == "false":
-        nlog = len(logs.messages)
+def check_two_instances(s: _Session, first: list) -> Check:
+    """7. two instances stepped alternately, each equal to the run of one alone."""
+    with s.new("validate_c") as f1, s.new("validate_d") as f2:
+        r1, r2 = [], []
+        for k in range(s.n):
+            r1 += s.run(f1, k, 1)
+            r2 += s.run(f2, k, 1)
+    same = _same(first, r1, r2)
+    return Check("two instances in one process do not disturb each other", same,
+                 "" if same else "alternately stepped instances differ from one alone")
+
+
+def check_fixed_step(s: _Session) -> Check | None:
+    """8. a fixed-step FMU refuses a step of two sample periods, naming both (None: not fixed-step)."""
+    from fmpy.fmi1 import FMICallException
+
+    if str(s.md.coSimulation.canHandleVariableCommunicationStepSize).lower() != "false":
+        return None
+    h = s.h
+    with s.new("validate_e") as f:
+        nlog = len(s.logs)
         try:
-            f1.doStep(n * h, 2 * h)
+            f.fmu.doStep(0.0, 2 * h)
             refused = False
         except FMICallException:
             refused = True
-        named = any(repr(h) in m and repr(2 * h) in m for _, m in logs.messages[nlog:])
-        checks.append(dict(name="communication step other than the sample period refused",
-                           ok=refused and named,
-                           detail=f"refused={refused}, log names both steps={named}"))
-    for f in (f1, f2):
-        f.terminate()
-        f.freeInstance()
+        named = any(repr(h) in m and repr(2 * h) in m for _, m in s.logs[nlog:])
+    return Check("communication step other than the sample period refused", refused and named,
+                 f"refused={refused}, log names both steps={named}")
 
-    # 6. libcosim
+
+def check_libcosim(s: _Session, first: list) -> tuple[Check, float | None]:
+    """9. the same inputs in libcosim: outputs bit-identical to fmpy's. Also µs per step."""
+    name = "libcosim run (fixed step) equals fmpy"
     try:
-        lib_rows, us = run_libcosim(path, md, inputs, h, n)
-        timings["us_per_step_libcosim"] = us
-        same = bool(np.array_equal(_bits(first), _bits(lib_rows)))
-        detail = "outputs bit-identical to fmpy" if same else \
-            f"max |diff| = {np.max(np.abs(np.asarray(first) - np.asarray(lib_rows))):.3g}"
-        checks.append(dict(name="libcosim run (fixed step) equals fmpy", ok=same, detail=detail))
-    except Exception as exc:  # noqa: BLE001
-        checks.append(dict(name="libcosim run (fixed step) equals fmpy", ok=False,
-                           detail=f"{type(exc).__name__}: {exc}"))
-    return {"checks": checks, "timings": timings}
+        rows, us = run_libcosim(s.path, s.md, s.inputs, s.h, s.n)
+    except Exception as exc:  # noqa: BLE001 - reported as the check's outcome
+        return Check(name, False, f"{type(exc).__name__}: {exc}"), None
+    same = _same(first, rows)
+    detail = "outputs bit-identical to fmpy" if same else \
+        f"max |diff| = {np.max(np.abs(np.asarray(first) - np.asarray(rows))):.3g}"
+    return Check(name, same, detail), us
 
 
-def run_libcosim(path: Path, md: Any, inputs: dict, h: float, n: int) -> tuple:
-    """Run ``n`` fixed steps of ``h`` in libcosim with the given inputs.
+def _worker(path: Path) -> dict:
+    """Checks 2-9 (run in a child process); returns checks and timings as plain data."""
+    with tempfile.TemporaryDirectory(prefix="sacfmu_validate_") as td:
+        s = _Session(path, td)
+        checks: list = []
+        timings: dict = {}
+        with s.new("validate_a") as fmu:
+            check, first, timings["us_per_step_fmpy"] = check_cosimulation(s, fmu)
+            checks.append(check)
+            check, state, seg_a = check_state_round_trip(s, fmu)
+            checks.append(check)
+            check, raw = check_serialization(s, fmu, state, seg_a)
+            checks += [check, check_restore_in_new_process(s, raw, seg_a),
+                       check_bad_bytes(s, fmu, state, raw, seg_a)]
+            fmu.fmu.freeFMUstate(state)
+        checks.append(check_two_instances(s, first))
+        fixed = check_fixed_step(s)
+        if fixed is not None:
+            checks.append(fixed)
+        check, us = check_libcosim(s, first)
+        checks.append(check)
+        if us is not None:
+            timings["us_per_step_libcosim"] = us
+    return {"checks": [asdict(c) for c in checks], "timings": timings}
 
-    Returns
-    -------
-    rows : list of list of float
-        Real outputs (model-description order) after each step.
-    us_per_step : float
-        Wall time per step (µs).
+
+def _restore_worker(path: Path, blob_file: Path) -> list:
+    """Deserialize a state from a file into a fresh instance; run ``N_STEPS`` from sample ``N_STEPS``.
+
+    Returns the Real outputs as hex strings of their bit patterns.
     """
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimManipulator import CosimManipulator
-    from libcosimpy.CosimObserver import CosimObserver
-    from libcosimpy.CosimSlave import CosimLocalSlave
-
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-
-    log_output_level(CosimLogLevel.WARNING)
-    step_ns = int(round(h * 1e9))
-    execution = CosimExecution.from_step_size(step_size=step_ns)
-    slave = execution.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="plant"))
-    manip = CosimManipulator.create_override()
-    execution.add_manipulator(manipulator=manip)
-    obs = CosimObserver.create_last_value()
-    execution.add_observer(observer=obs)
-    variables = {v.name: v for v in md.modelVariables}
-    out_vr = [v.valueReference for v in md.modelVariables
-              if v.causality == "output" and v.type == "Real"]
-    rows = []
-    t0 = time.perf_counter()
-    for k in range(n):
-        for name, vals in inputs.items():
-            v = variables[name]
-            if v.type == "Real":
-                manip.slave_real_values(slave, [v.valueReference], [vals[k]])
-            elif v.type == "Integer":
-                manip.slave_integer_values(slave, [v.valueReference], [vals[k]])
-            else:
-                manip.slave_boolean_values(slave, [v.valueReference], [vals[k]])
-        if not execution.step():
-            raise RuntimeError(f"libcosim step {k} failed")
-        rows.append(list(obs.last_real_values(slave, out_vr)))
-    us = (time.perf_counter() - t0) / n * 1e6
-    execution.stop()
-    return rows, us
+    with tempfile.TemporaryDirectory(prefix="sacfmu_validate_") as td:
+        s = _Session(path, td)
+        with s.new("validate_restore") as fmu:
+            st = fmu.fmu.deSerializeFMUstate(Path(blob_file).read_bytes())
+            fmu.fmu.setFMUstate(st)
+            rows = s.run(fmu, s.n, s.n)
+            fmu.fmu.freeFMUstate(st)
+    return [[format(int(x), "x") for x in row] for row in _bits(rows)]
 
 
+# ---------------------------------------------------------------------------- entry points
 def validate_fmu_file(path: Path) -> ValidationReport:
     """Validate one FMU file (see the module docstring for the checks).
 
@@ -429,23 +382,35 @@ def validate_fmu_file(path: Path) -> ValidationReport:
     -------
     ValidationReport
         ``.ok`` and ``.summary()``.
+
+    Raises
+    ------
+    fmu_src.validation.UsageError
+        ``path`` is a folder (the message lists its ``.fmu`` files) or does
+        not exist.
     """
     from fmpy.validation import validate_fmu
 
     path = Path(path)
-    report = ValidationReport(path=path)
+    if path.is_dir():
+        found = sorted(p.name for p in path.glob("*.fmu"))
+        holds = (f"it holds {', '.join(found)}: validate one, e.g. `sac-fmu validate "
+                 f"{path / found[0]}`" if found else
+                 "it holds no .fmu file: run `sac-fmu build` first")
+        raise UsageError(f"{path} is a folder, not an FMU file; {holds}")
     if not path.is_file():
-        report.checks.append(Check("FMU file exists", False, f"no such file {path}"))
-        return report
+        raise UsageError(f"no such file {path} (expected an .fmu file, e.g. "
+                         "dist/SupervisoryAdaptiveController.fmu after `sac-fmu build`)")
+    report = ValidationReport(path=path)
     try:
         problems = validate_fmu(str(path))
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001 - a broken file is a failed check
         problems = [f"{type(exc).__name__}: {exc}"]
     report.checks.append(Check("fmpy.validation.validate_fmu", not problems,
                                "no problems" if not problems else "; ".join(map(str, problems))))
     if problems:
         return report
-    r = subprocess.run([sys.executable, "-m", "fmu_src.validate", "--worker", str(path)],
+    r = subprocess.run([sys.executable, "-m", "fmu_src.validate", str(path), "--worker"],
                        capture_output=True, text=True, timeout=600)
     try:
         result = json.loads(r.stdout.strip().splitlines()[-1])
@@ -454,47 +419,37 @@ def validate_fmu_file(path: Path) -> ValidationReport:
             "co-simulation checks (child process)", False,
             f"child process ended with status {r.returncode}: {r.stderr.strip()[-800:]}"))
         return report
-    for c in result["checks"]:
-        report.checks.append(Check(**c))
+    report.checks += [Check(**c) for c in result["checks"]]
     report.timings.update(result["timings"])
     if r.returncode != 0:
         report.checks.append(Check("child process exit", False, f"status {r.returncode}"))
     return report
 
 
-def _restore_worker(path: Path, blob_file: Path, n: int) -> list:
-    """Deserialize a state from a file into a fresh instance; run ``n`` steps from sample ``n``.
-
-    Returns the Real outputs as hex strings of their bit patterns.
-    """
-    from fmpy import extract, read_model_description
-
-    md = read_model_description(str(path))
-    h = float(md.defaultExperiment.stepSize) if md.defaultExperiment and \
-        md.defaultExperiment.stepSize else 0.0025
-    inputs = input_signals(md, 3 * n + 2)
-    run = _Runner(md, inputs, h)
-    fmu = _fmpy_instance(path, extract(str(path)), md, "validate_restore", _Logs())
-    st = fmu.deSerializeFMUstate(Path(blob_file).read_bytes())
-    fmu.setFMUstate(st)
-    rows = run.run(fmu, n, n)
-    fmu.freeFMUstate(st)
-    fmu.terminate()
-    fmu.freeInstance()
-    return [[format(int(x), "x") for x in row] for row in _bits(rows)]
-
-
-if __name__ == "__main__":  # worker entry point
-    if len(sys.argv) == 5 and sys.argv[1] == "--restore":
-        out = _restore_worker(Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4]))
+def _main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m fmu_src.validate",
+        description="Validate one FMU (as `sac-fmu validate FMU`).")
+    ap.add_argument("fmu", type=Path, help="the .fmu file")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--worker", action="store_true",
+                      help="internal: run checks 2-9 in this process, print them as JSON")
+    mode.add_argument("--restore", type=Path, metavar="STATE_FILE",
+                      help="internal: continue from a serialized state, print the outputs' bits")
+    args = ap.parse_args(argv)
+    if args.worker or args.restore is not None:
+        out = _worker(args.fmu) if args.worker else _restore_worker(args.fmu, args.restore)
         sys.stdout.flush()
         print(json.dumps(out))
-        sys.exit(0)
-    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
-        out = _worker(Path(sys.argv[2]))
-        sys.stdout.flush()
-        print(json.dumps(out))
-        sys.exit(0)
-    report = validate_fmu_file(Path(sys.argv[1]))
+        return 0
+    try:
+        report = validate_fmu_file(args.fmu)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(report.summary())
-    sys.exit(0 if report.ok else 1)
+    return 0 if report.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(_main())

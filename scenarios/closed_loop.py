@@ -3,7 +3,7 @@
 The same experiment as the ``table2`` scenario, with the Python classes
 instead of the FMUs, for development, tests and parameter studies.
 
-Timing (as in co-simulation, CONTRACT.md "Timing"): at sample k the
+Timing (as in the co-simulation, :mod:`fmu_src.master`): at sample k the
 controller gets ``y(k)``, ``u_ref(k)``, ``direction(k)`` and returns
 ``u(k)``, which the plant applies over ``[t_k, t_k + h)``.  "Without control"
 is the plant driven by ``u = u_ref`` directly.
@@ -83,7 +83,7 @@ def run_closed_loop(plant_params: PlantParameters, controller: Any, program: Mot
     ``exchange="jacobi"`` (default) is the contract's timing: the ``u``
     computed from ``y(t_k)`` is applied over ``[t_k + h, t_k + 2h]`` (one
     sample of computation delay, as libcosim's fixed-step algorithm and the
-    fmpy master :func:`scenarios.cosim.closed_loop` do); ``"gauss-seidel"``
+    fmpy master :func:`fmu_src.master.closed_loop` do); ``"gauss-seidel"``
     applies it at once, over ``[t_k, t_k + h]``.
 
     Returns

@@ -2,7 +2,7 @@
 
 The controller FMU (``SupervisoryAdaptiveController.fmu``, project defaults)
 and the plant FMU ``CMMPlant.fmu`` are co-simulated with
-:func:`scenarios.cosim.closed_loop` over a repeated motion program
+:func:`fmu_src.master.closed_loop` over a repeated motion program
 (:meth:`scenarios.motion.MotionProgram.standard`: rest, +X move, rest, -X
 move, rest; ``cycles`` times).  The first two cycles let the controller learn
 both directions; the fault hits cycle 3 (index 2), near its start(+X); the
@@ -168,7 +168,7 @@ def faults_for(program: MotionProgram, cycle: int = FAULT_CYCLE) -> list[Fault]:
 class FaultyLink:
     """The controller FMU seen through a faulty sensor and actuator.
 
-    A Python controller object for :func:`scenarios.cosim.closed_loop`: its
+    A Python controller object for :func:`fmu_src.master.closed_loop`: its
     ``step(y, u_ref, direction)`` passes the (possibly faulted) ``y`` to the
     controller FMU through the FMI API, steps it, and returns the (possibly
     clipped) command for the plant as ``"u"``, with the controller's own
@@ -451,7 +451,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         "# Faults in closed loop (FMUs, fmpy)", "",
         f"`CMMPlant.fmu` (arm_extension 1 unless switched) and "
         f"`SupervisoryAdaptiveController.fmu` (project defaults, u limits [{u_min:g}, "
-        f"{u_max:g}] V), seed {seed}, co-simulated with `scenarios.cosim.closed_loop`. "
+        f"{u_max:g}] V), seed {seed}, co-simulated with `fmu_src.master.closed_loop`. "
         f"Program: {prog.describe()}. Faults in cycle {FAULT_CYCLE + 1}, timed on its "
         "start(+X).", "",
         f"J = sum y^2 of the plant's output over the 256 samples after each event; the "
@@ -464,7 +464,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         "The last column reads the criterion one-sided (a J lower than the fault-free "
         "run's is not a failure to recover).", "",
         "Exchange: the contract's (the `u` computed from `y(t_k)` is applied over the next "
-        "interval, `scenarios.cosim.closed_loop` default).", "",
+        "interval, `fmu_src.master.closed_loop` default).", "",
     ]
     lines += cosim.md_table(
         ["fault", "injected", "fault end (s)", "controller u range (V)", "max abs(u_c) (V)",

@@ -4,7 +4,7 @@ Designed once with python-control for one arm preset (the ``mid`` preset by
 default) from the plant's linear model :func:`plant_models.linear_model`, and
 then held fixed: it is what a conventional model-based design gives when the
 arm extension changes and the design no longer matches.  It runs in the
-co-simulation master in Python (:func:`scenarios.cosim.closed_loop` accepts an
+co-simulation master in Python (:func:`fmu_src.master.closed_loop` accepts an
 object with ``step(y, u_ref, direction)``), with the same exchange and timing
 as the controller FMU: ``y(t_k)`` in, ``u(t_k)`` out, applied over
 ``[t_k, t_k + h)``.

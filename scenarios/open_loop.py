@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-from scenarios.cosim import FmuInstance, open_loop as run_open_loop
+from fmu_src.master import FmuInstance, open_loop as run_open_loop
 from scenarios.metrics import EVENT_NAMES, event_metrics
 from scenarios.motion import MotionProgram
 

@@ -21,7 +21,7 @@ def sac_dist(fmu_dir, tmp_path_factory) -> Path:
     """FMUs whose controller capacity holds the defaults' n_max (built once if
     ``fmu_dir``'s does not: the scenario tests run the project defaults)."""
     from controller import ControllerParameters
-    from scenarios.cosim import controller_capacity
+    from fmu_src.master import controller_capacity
 
     need = ControllerParameters.preset("default").n_max
     if controller_capacity(fmu_dir) >= need:

@@ -27,11 +27,11 @@ from scenarios.metrics import performance_index
 
 @pytest.fixture(scope="module")
 def short_run(sac_dist, tmp_path_factory):
-    from fmu_src.cli import main
+    from sac_fmu.cli import main
 
     res = tmp_path_factory.mktemp("results")
     assert main(["run", "faults", "--short", "--dist", str(sac_dist), "--results", str(res)]) == 0
-    out = res / "faults"
+    out = res / "faults-short"
     summary = (out / "summary.md").read_text()
     with open(out / "timeseries.csv") as f:
         rows = list(csv.DictReader(f))

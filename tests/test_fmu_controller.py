@@ -48,7 +48,7 @@ class Ctl:
     def __init__(self, path: Path, name: str, params: dict | None = None, init: bool = True):
         from fmpy import extract, read_model_description
 
-        from fmu_src.validate import instantiate_logged
+        from fmu_src.master import instantiate_logged
 
         self.md = read_model_description(str(path))
         self.var = {v.name: v for v in self.md.modelVariables}
@@ -378,7 +378,7 @@ def test_fuzzed_state_bytes_never_crash_and_leave_the_state(fmu_dir):
 def test_build_capacity_n_max_12_from_the_command_line(tmp_path):
     """``sac-fmu build --n-max 12``: 12 coefficients of each kind, runs equal to Python."""
     out = tmp_path / "dist12"
-    r = subprocess.run([sys.executable, "-m", "fmu_src.cli", "build", "--out", str(out),
+    r = subprocess.run([sys.executable, "-m", "sac_fmu.cli", "build", "--out", str(out),
                         "--n-max", "12"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     path = out / f"{MI}.fmu"

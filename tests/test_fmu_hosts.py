@@ -110,7 +110,7 @@ def test_ecos_cli_runs_the_closed_loop_ssp_without_preload(fmu_dir, tmp_path, ec
     from test_fmu_controller import start_parameters
 
     ssp = tmp_path / "table2.ssp"  # written by the command line
-    r = subprocess.run([sys.executable, "-m", "fmu_src.cli", "ssp", "--dist", str(fmu_dir),
+    r = subprocess.run([sys.executable, "-m", "sac_fmu.cli", "ssp", "--dist", str(fmu_dir),
                         "--plant", PLANT, "--out", str(ssp)], capture_output=True, text=True)
     assert r.returncode == 0 and ssp.is_file(), r.stderr
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}

@@ -55,7 +55,7 @@ class Fmu:
     def __init__(self, path: Path, name: str = "inst", params: dict | None = None):
         from fmpy import extract, read_model_description
 
-        from fmu_src.validate import instantiate_logged
+        from fmu_src.master import instantiate_logged
 
         self.md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
@@ -283,7 +283,7 @@ _LIBCOSIM = r'''
 import sys, json
 from pathlib import Path
 from fmpy import read_model_description
-from fmu_src.validate import run_libcosim
+from fmu_src.master import run_libcosim
 p = Path(sys.argv[1])
 u = [float(x) for x in json.loads(sys.argv[2])]
 rows, us = run_libcosim(p, read_model_description(str(p)), {"u": u}, 0.0025, len(u))

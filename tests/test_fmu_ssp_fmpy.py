@@ -3,7 +3,7 @@
 ``fmpy.ssp.simulation.simulate_ssp`` (FMPy 0.3.x) steps every component with
 the connector values of the previous step and only then applies the
 connections (``do_step`` for each component, then ``end.value =
-start.value``): the ``"jacobi"`` exchange of :func:`scenarios.cosim.closed_loop`
+start.value``): the ``"jacobi"`` exchange of :func:`scenarios.master.closed_loop`
 (libcosim's order).  Three differences from that master, handled here:
 
 - every connector starts at 0.0, so the controller's step 0 sees ``y = 0``
@@ -35,7 +35,7 @@ fmpy_ssp = pytest.importorskip("fmpy.ssp.simulation")
 from fmpy.ssp.ssd import build_path, get_connections, read_ssd  # noqa: E402
 
 from fmu_src.ssp import fmpy_parameter_set, write_closed_loop_ssp  # noqa: E402
-from scenarios import cosim  # noqa: E402
+from fmu_src import master  # noqa: E402
 
 H = 0.0025
 N = 400  # 1.0 s
@@ -57,10 +57,10 @@ def _program() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _write(fmu_dir: Path, tmp_path: Path, plant_parameters: dict) -> tuple[Path, dict]:
-    values = cosim.controller_start_values(PRESET)
+    values = master.controller_start_values(PRESET)
     ssp = write_closed_loop_ssp(
-        tmp_path / "table2_fmpy.ssp", fmu_dir / cosim.CONTROLLER_FMU,
-        fmu_dir / cosim.PLANT_FMUS["mid"], stop_time=N * H, controller_parameters=values,
+        tmp_path / "table2_fmpy.ssp", fmu_dir / master.CONTROLLER_FMU,
+        fmu_dir / master.PLANT_FMUS["mid"], stop_time=N * H, controller_parameters=values,
         plant_parameters={"seed": 0, **plant_parameters}, motion_inputs=True,
         controller_outputs=RECORD, plant_outputs=PLANT_OUT)
     return ssp, values
@@ -102,10 +102,10 @@ def _assert_same(r: np.ndarray, ref: dict, u_ref: np.ndarray, direction: np.ndar
 class _FirstSampleZero:
     """The controller FMU seeing ``y = 0`` at its first step (fmpy's initial connector).
 
-    A Python-controller object for :func:`scenarios.cosim.closed_loop`.
+    A Python-controller object for :func:`scenarios.master.closed_loop`.
     """
 
-    def __init__(self, ctrl: cosim.FmuInstance):
+    def __init__(self, ctrl: master.FmuInstance):
         self.ctrl = ctrl
         self.k = 0
 
@@ -137,8 +137,8 @@ def test_fmpy_wires_every_input_to_its_source(fmu_dir, tmp_path):
                      ("closed_loop.controller.u_ref", "closed_loop.u_ref"),
                      ("closed_loop.controller.direction", "closed_loop.direction")}
     # the libcosim archive (open motion inputs): fmpy wires them to plant.y
-    plain = write_closed_loop_ssp(tmp_path / "plain.ssp", fmu_dir / cosim.CONTROLLER_FMU,
-                                  fmu_dir / cosim.PLANT_FMUS["mid"])
+    plain = write_closed_loop_ssp(tmp_path / "plain.ssp", fmu_dir / master.CONTROLLER_FMU,
+                                  fmu_dir / master.PLANT_FMUS["mid"])
     pairs = {(build_path(b), build_path(a))
              for a, b in get_connections(read_ssd(str(plain)).system)}
     assert ("closed_loop.controller.u_ref", "closed_loop.plant.y") in pairs
@@ -149,7 +149,7 @@ def test_simulate_ssp_equals_fmpy_master_jacobi(fmu_dir, tmp_path):
     u_ref, direction = _program()
     ssp, values = _write(fmu_dir, tmp_path, QUIET)
     r = _simulate_ssp(ssp, u_ref, direction)
-    ref = cosim.run_controlled(fmu_dir, "mid", u_ref, direction, H, values, seed=0,
+    ref = master.run_controlled(fmu_dir, "mid", u_ref, direction, H, values, seed=0,
                                record=RECORD, plant_parameters=QUIET, exchange="jacobi")
     assert ref["y"][0] == 0.0 and ref["u_applied"][0] == 0.0  # fmpy's initial connectors
     # the run exercises the controller: it adapts, switches mode and moves the axis
@@ -157,7 +157,7 @@ def test_simulate_ssp_equals_fmpy_master_jacobi(fmu_dir, tmp_path):
     assert np.abs(ref["position"]).max() > 0.0 and np.all(np.isfinite(ref["y"]))
     _assert_same(r, ref, u_ref, direction)
     # and the contract's other order is a different run
-    gs = cosim.run_controlled(fmu_dir, "mid", u_ref, direction, H, values, seed=0,
+    gs = master.run_controlled(fmu_dir, "mid", u_ref, direction, H, values, seed=0,
                               record=RECORD, plant_parameters=QUIET, exchange="gauss-seidel")
     assert not np.array_equal(r["controller.u"], gs["u"])
 
@@ -167,13 +167,13 @@ def test_simulate_ssp_with_noise_differs_only_by_the_first_input(fmu_dir, tmp_pa
     u_ref, direction = _program()
     ssp, values = _write(fmu_dir, tmp_path, {})
     r = _simulate_ssp(ssp, u_ref, direction)
-    with cosim.open_plant(fmu_dir, "mid", seed=0) as plant, \
-            cosim.open_controller(fmu_dir, values) as ctrl:
-        ref = cosim.closed_loop(plant, _FirstSampleZero(ctrl), u_ref, direction, H,
+    with master.open_plant(fmu_dir, "mid", seed=0) as plant, \
+            master.open_controller(fmu_dir, values) as ctrl:
+        ref = master.closed_loop(plant, _FirstSampleZero(ctrl), u_ref, direction, H,
                                 record=RECORD, exchange="jacobi")
     _assert_same(r, ref, u_ref, direction)
     # the unmodified master (controller sees y(t_0) = bias + noise) is another run
-    fj = cosim.run_controlled(fmu_dir, "mid", u_ref, direction, H, values, seed=0,
+    fj = master.run_controlled(fmu_dir, "mid", u_ref, direction, H, values, seed=0,
                               record=RECORD, exchange="jacobi")
     assert fj["y"][0] != 0.0
     assert not np.array_equal(r["controller.u"], fj["u"])

@@ -23,7 +23,7 @@ Checked (the references are the FMU's own outputs before the fuzzing):
 * every 50 byte strings, and after all of them, the instance still steps
   with exactly the outputs recorded from ``S0``: nothing was changed by the
   rejected bytes, and a valid ``setFMUstate(S0)`` still works;
-* (contract, CONTRACT.md "Bytes that are not a state of this FMU are rejected
+* (the interface contract: "Bytes that are not a state of this FMU are rejected
   with a non-OK status") each byte string gets a non-OK status from
   ``deSerializeFMUstate`` or ``setFMUstate``.
 """

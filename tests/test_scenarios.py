@@ -43,18 +43,18 @@ def _j(y: np.ndarray, k0: int) -> float:
 
 @pytest.fixture(scope="module")
 def table2_out(sac_dist, tmp_path_factory) -> Path:
-    from fmu_src.cli import main
+    from sac_fmu.cli import main
 
     res = tmp_path_factory.mktemp("results")
     assert main(["run", "table2", "--short", "--dist", str(sac_dist),
                  "--results", str(res)]) == 0
-    return res / "table2"
+    return res / "table2-short"
 
 
 def test_cli_registry_names_every_scenario():
     import importlib
 
-    from fmu_src.cli import SCENARIOS
+    from sac_fmu.cli import SCENARIOS
 
     for name in ("table2", "order-tracking", "reversal", "baselines", "forgetting"):
         assert callable(importlib.import_module(SCENARIOS[name]).run)
