@@ -216,9 +216,9 @@ def bench_long_run(quick: bool) -> str:
 
 
 # ------------------------------------------------------------------ 3. order recovery
-# the ARX test systems and their simulator are the order tests' own (one definition)
-sys.path.insert(0, str(ROOT / "tests"))
-from test_order import B_OF, _poly, simulate_switching_arx  # noqa: E402,F401
+# the ARX test systems and their simulator, shared with the order tests
+from sac_fmu.testing.arx import B_OF, simulate_switching_arx  # noqa: E402,F401
+from sac_fmu.testing.arx import arx_poly as _poly  # noqa: E402,F401
 
 
 def run_orders(y, u, N=120, n_max=8):

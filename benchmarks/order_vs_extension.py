@@ -43,23 +43,21 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
 import plant_models  # noqa: E402
 from controller.parameters import ControllerParameters  # noqa: E402
 from controller.sac import SupervisoryAdaptiveController  # noqa: E402
 from scipy import stats  # noqa: E402
-from test_order import (  # noqa: E402
+from sac_fmu.testing.arx import N_WINDOW, run_orders  # noqa: E402
+from sac_fmu.testing.plant_order import (  # noqa: E402
     H,
     MOVE,
     MOVES,
-    N_WINDOW,
     TRANSIENT,
     arx_losses,
     balanced_truncation_order,
     detection_level,
     plant_params,
-    run_orders,
     transient_mask,
     visible_order,
 )

@@ -1,4 +1,4 @@
-"""Shortened long run (benchmarks/long_run.py): 2 simulated minutes, Python controller + plant.
+"""Shortened long run (sac_fmu.testing.long_run; the hour: benchmarks/long_run.py): 2 simulated minutes.
 
 References: the stabilised-forgetting bound ``S >= I / info_init`` (smallest
 eigenvalue of the identifier's information matrix, by numpy, independent of
@@ -9,22 +9,12 @@ minute's J (the second must equal it within 10%).  The full hour is
 """
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-
-def _long_run_module():
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "long_run.py"
-    spec = importlib.util.spec_from_file_location("long_run", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from sac_fmu.testing import long_run as lr
 
 
 def test_two_minutes_finite_pd_flat_and_steady():
-    lr = _long_run_module()
     r = lr.long_run(minutes=2, check_every=400, progress=False)
     assert r["samples"] == 2 * 24000
     assert r["nonfinite"] == 0
