@@ -1,0 +1,1 @@
+"""The ``sac-fmu`` application package: command line and campaign runner."""

@@ -1,0 +1,247 @@
+"""Running a campaign's runs: in this process, or on a Dask cluster.
+
+Scheduling is Dask's (:mod:`dask.distributed`): each run is one task,
+submitted with the run's configuration hash as its key; the scheduler places
+tasks on workers, and when a worker dies it reschedules the tasks that were
+running or stored there on the others (up to its ``allowed-failures``; a
+task that has killed that many workers ends as
+:class:`distributed.KilledWorker`, recorded as the run's failure).
+
+How the FMUs reach the workers: the client reads each ``.fmu`` file once and
+scatters its bytes to every worker (``Client.scatter(..., broadcast=True)``);
+a worker writes them once into its local cache
+(:func:`sac_fmu.campaign.runner.fmu_cache_path`, keyed by the file's SHA-256)
+and instantiates from there.  Workers need no shared filesystem, only the
+same installation of the project (same Python, same path: the FMUs embed the
+build's Python, see the README).
+
+Results: the client appends each finished run to ``DIR/runs.jsonl`` as it
+arrives (one JSON line per run, flushed): the client is the only writer, so
+a run appears once however often the scheduler had to run it.  A new
+campaign in the same folder skips every run whose id (the configuration
+hash) is already there.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence, TextIO
+
+from .runner import execute_run, fmu_cache_path
+from .spec import RunSpec
+
+__all__ = ["ResultStore", "Progress", "run_serial", "run_dask", "worker_run"]
+
+
+class ResultStore:
+    """The finished runs of a campaign folder (``runs.jsonl``), by run id.
+
+    Parameters
+    ----------
+    path : Path
+        The JSON-lines file (created on the first :meth:`add`).
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.results: dict[str, dict] = {}
+        if self.path.exists():
+            with open(self.path) as f:
+                for i, line in enumerate(f, start=1):
+                    line = line.strip()
+                    if not line:
+                        continue
+                    try:
+                        rec = json.loads(line)
+                    except json.JSONDecodeError:
+                        # a line cut by a crash of the client: that run is rerun
+                        print(f"{self.path}:{i}: incomplete line ignored", file=sys.stderr)
+                        continue
+                    self.results[rec["run"]] = rec
+
+    def __contains__(self, run: str) -> bool:
+        return run in self.results
+
+    def add(self, result: dict) -> bool:
+        """Record a run's result; False (nothing written) if it is already recorded as ok.
+
+        A run recorded as failed may be recorded again (``--retry-failed``):
+        the later line wins when the file is read.
+        """
+        old = self.results.get(result["run"])
+        if old is not None and old["status"] == "ok":
+            return False
+        self.results[result["run"]] = result
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "a") as f:
+            f.write(json.dumps(result, default=_json_default) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        return True
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"not JSON serialisable: {o!r}")
+
+
+class Progress:
+    """Runs done / total, failures and ETA, one line per update on ``stream``."""
+
+    def __init__(self, total: int, skipped: int, label: str, stream: TextIO | None = sys.stderr,
+                 every: float = 2.0):
+        self.total, self.skipped, self.label = total, skipped, label
+        self.stream, self.every = stream, every
+        self.done = 0
+        self.failed = 0
+        self.t0 = time.perf_counter()
+        self._last = -math.inf
+
+    def update(self, status: str) -> None:
+        self.done += 1
+        self.failed += status != "ok"
+        now = time.perf_counter()
+        todo = self.total - self.skipped
+        if self.stream is None or (now - self._last < self.every and self.done < todo):
+            return
+        self._last = now
+        el = now - self.t0
+        eta = el / self.done * (todo - self.done)
+        self.stream.write(f"{self.label}: {self.skipped + self.done}/{self.total} runs "
+                          f"({self.skipped} resumed), {self.failed} failed, "
+                          f"{el:.0f} s elapsed, ETA {_fmt_time(eta)}\n")
+        self.stream.flush()
+
+
+def _fmt_time(s: float) -> str:
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 5400:
+        return f"{s / 60:.1f} min"
+    return f"{s / 3600:.1f} h"
+
+
+def run_serial(runs: Sequence[RunSpec], fmu_paths: dict, store: ResultStore,
+               progress: Progress | None = None,
+               execute: Callable[..., dict] = execute_run) -> None:
+    """Run each run in this process, in order, recording each result."""
+    for r in runs:
+        res = execute(r.config, fmu_paths, r.id)
+        store.add(res)
+        if progress is not None:
+            progress.update(res["status"])
+
+
+def worker_run(config: dict, fmus: dict, run: str) -> dict:
+    """The task a Dask worker runs: cache the scattered FMU bytes, then :func:`execute_run`.
+
+    Parameters
+    ----------
+    config : dict
+        The run's configuration.
+    fmus : dict
+        ``{"plant": (sha256, bytes), "controller": (sha256, bytes)}`` (the
+        bytes arrive through the scattered futures).
+    run : str
+        The run's id.
+    """
+    paths = {role: str(fmu_cache_path(digest, data)) for role, (digest, data) in fmus.items()}
+    return execute_run(config, paths, run)
+
+
+def run_dask(runs: Sequence[RunSpec], fmu_files: dict, store: ResultStore,
+             scheduler: str | None = None, workers: int | None = None,
+             progress: Progress | None = None, client: Any = None) -> dict:
+    """Run on a Dask cluster: a LocalCluster, or the scheduler at ``scheduler``.
+
+    Parameters
+    ----------
+    runs : sequence of RunSpec
+        The runs to do (those not yet in ``store``).
+    fmu_files : dict
+        ``{"plant": Path, "controller": Path}``.
+    store : ResultStore
+        Where each result is recorded when it arrives.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a running scheduler; None: a LocalCluster.
+    workers : int, optional
+        LocalCluster workers (default: one per core); one thread each.
+    progress : Progress, optional
+    client : distributed.Client, optional
+        An existing client (then ``scheduler`` and ``workers`` are unused).
+
+    Returns
+    -------
+    dict
+        ``{"startup": s}``: time to start or connect to the cluster and send the FMUs.
+    """
+    from distributed import Client, KilledWorker, LocalCluster, as_completed
+
+    t0 = time.perf_counter()
+    own: list = []
+    if client is None:
+        if scheduler is None:
+            n = workers or os.cpu_count() or 1
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            own.append(cluster)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler)
+        own.insert(0, client)
+    try:
+        from .spec import file_digest
+
+        scattered = {}
+        for role, path in fmu_files.items():
+            data = Path(path).read_bytes()
+            digest = file_digest(path)
+            fut = client.scatter((digest, data), broadcast=True, hash=False)
+            scattered[role] = fut
+        startup = time.perf_counter() - t0
+        futures = {}
+        for r in runs:
+            f = client.submit(worker_run, r.config, scattered, r.id, key=f"sac-fmu-run-{r.id}",
+                              pure=False, retries=0)
+            futures[f] = r
+        for fut in as_completed(list(futures)):
+            r = futures[fut]
+            try:
+                res = fut.result()
+            except KilledWorker as exc:
+                res = {"run": r.id, "status": f"KilledWorker: {exc}"[:300], "error": str(exc),
+                       "wall_time": math.nan, "ramp_samples": None, "rows": []}
+            except Exception as exc:  # noqa: BLE001 - recorded, the campaign goes on
+                res = {"run": r.id, "status": f"{type(exc).__name__}: {exc}"[:300],
+                       "error": repr(exc), "wall_time": math.nan, "ramp_samples": None,
+                       "rows": []}
+            store.add(res)
+            if progress is not None:
+                progress.update(res["status"])
+            fut.release()
+        return {"startup": startup}
+    finally:
+        for o in own:
+            o.close()
+
+
+def pending(runs: Iterable[RunSpec], store: ResultStore, retry_failed: bool = False
+            ) -> list[RunSpec]:
+    """The runs not yet recorded (or recorded as failed, with ``retry_failed``)."""
+    out = []
+    for r in runs:
+        rec = store.results.get(r.id)
+        if rec is None or (retry_failed and rec["status"] != "ok"):
+            out.append(r)
+    return out

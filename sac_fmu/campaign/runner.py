@@ -1,0 +1,264 @@
+"""One campaign run: the co-simulations of one configuration and its event rows.
+
+:func:`execute_run` is what a Dask worker (or the campaign's own process)
+calls for each run.  It co-simulates, through the FMI API with the project's
+master, on the same plant (same parameters, same noise seed, same drift):
+
+``without``
+    the plant FMU driven by ``u = u_ref`` (no controller);
+``ff``
+    the controller FMU with ``enable_control = false``: its feed-forward
+    (reference shaping and the reference rule, eq. 15) alone;
+``with``
+    the controller FMU with the run's parameters;
+``ramp``
+    the plant FMU driven by a linear ramp of the reference (a moving average
+    of ``u_ref`` over ``L`` samples: each step becomes a ramp of ``L h``),
+    no feedback; ``L`` is the best of the spec's ``ramp_samples`` (largest
+    mean J improvement over the run's events) whose largest motion delay
+    stays within the controller's own largest motion delay in the run (the
+    same motion budget; ``L = 1``, no ramp, is always admissible).
+
+Every cycle of the motion program is measured on its own (its record cut
+out, the events of one program): cycle 1 is the cold start, cycles 2+ warm.
+A drifting parameter (``arm_extension``) moves linearly from its start to its
+final value over the run, updated every ``drift_step`` seconds (each new
+value rediscretises the plant, so it is not changed every sample).
+
+The function never raises for a failed run: an FMI error, a timeout, a
+non-finite output or any other exception is returned as the run's status.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["execute_run", "ramp_reference", "RunTimeout", "METRIC_COLUMNS", "fmu_cache_path"]
+
+#: Columns of a result row after the run's labels (in this order).
+METRIC_COLUMNS: tuple[str, ...] = (
+    "event", "cycle", "phase", "J_without", "J_ff", "J_with", "J_ramp", "improvement",
+    "improvement_vs_ff", "improvement_ramp", "p2p_without", "p2p_with", "p2p_improvement",
+    "settling_without", "settling_with", "motion_delay", "motion_delay_ff",
+    "motion_delay_ramp", "ramp_samples", "limit_samples", "wall_time", "status")
+
+
+class RunTimeout(RuntimeError):
+    """A run exceeded the campaign's per-run wall-time limit."""
+
+
+def ramp_reference(u_ref: np.ndarray, samples: int) -> np.ndarray:
+    """The reference through a causal moving average of ``samples`` samples.
+
+    A step of ``u_ref`` becomes a linear ramp over ``samples`` samples
+    (``samples = 1``: the reference itself).
+
+    Parameters
+    ----------
+    u_ref : ndarray, shape (n,)
+        Reference command (V).
+    samples : int
+        Ramp length L >= 1 (samples).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        ``r(k) = mean(u_ref[k-L+1 .. k])`` with ``u_ref`` = its first value before k = 0.
+    """
+    u = np.asarray(u_ref, dtype=float)
+    if samples < 1:
+        raise ValueError(f"ramp samples must be >= 1, got {samples}")
+    if samples == 1:
+        return u.copy()
+    pad = np.concatenate([np.full(samples - 1, u[0]), u])
+    c = np.cumsum(np.concatenate([[0.0], pad]))
+    return (c[samples:] - c[:-samples]) / samples
+
+
+def fmu_cache_path(digest: str, data: bytes | None = None) -> Path:
+    """Local path of an FMU file by its SHA-256, written from ``data`` if missing.
+
+    Workers receive the FMU bytes from the client (scattered once) and keep
+    them under ``$TMPDIR/sac-fmu-campaign/<sha256>.fmu`` (written to a
+    temporary name and renamed: concurrent workers never see half a file).
+    """
+    folder = Path(tempfile.gettempdir()) / "sac-fmu-campaign"
+    path = folder / f"{digest}.fmu"
+    if not path.exists():
+        if data is None:
+            raise FileNotFoundError(f"FMU {digest} is not in the cache {folder}")
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".part")
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    return path
+
+
+def _master():
+    from scenarios import cosim
+
+    return cosim
+
+
+class _Stepper:
+    """``on_step`` of the master: drift of tunable parameters and the wall-time limit."""
+
+    def __init__(self, drift: Mapping[str, tuple[float, float]], n: int, every: int,
+                 deadline: float):
+        self.drift = dict(drift)
+        self.n = n
+        self.every = max(1, every)
+        self.deadline = deadline
+
+    def __call__(self, k: int, plant, controller=None) -> None:
+        if k % self.every:
+            return
+        if time.perf_counter() > self.deadline:
+            raise RunTimeout(f"run exceeded its time limit at sample {k} of {self.n}")
+        if self.drift:
+            frac = k / max(1, self.n - 1)
+            plant.set({name: a + (b - a) * frac for name, (a, b) in self.drift.items()})
+
+
+def _check_finite(label: str, result: Mapping[str, np.ndarray]) -> None:
+    for name in ("y", "velocity", "u"):
+        if name in result and not np.all(np.isfinite(result[name])):
+            k = int(np.argmin(np.isfinite(result[name])))
+            raise FloatingPointError(f"{label}: non-finite {name} at sample {k}")
+
+
+def execute_run(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
+                run: str = "") -> dict:
+    """Co-simulate one run and compute its event rows.
+
+    Parameters
+    ----------
+    config : mapping
+        :attr:`sac_fmu.campaign.spec.RunSpec.config`.
+    fmu_paths : mapping
+        ``{"plant": path, "controller": path}`` of the FMU files.
+    run : str
+        The run's id (copied into the result).
+
+    Returns
+    -------
+    dict
+        ``run``, ``status`` (``"ok"`` or the error, one line), ``error``
+        (traceback or ""), ``wall_time`` (s), ``ramp_samples`` (the ramp
+        chosen) and ``rows``: one dict per cycle and event with the metric
+        columns of :data:`METRIC_COLUMNS` (without ``wall_time``/``status``).
+    """
+    t0 = time.perf_counter()
+    try:
+        rows, ramp = _simulate(config, fmu_paths, t0)
+        status, error = "ok", ""
+    except Exception as exc:  # noqa: BLE001 - every failure is recorded, none is fatal
+        rows, ramp = [], None
+        msg = " ".join(str(exc).split())
+        status = f"{type(exc).__name__}: {msg}"[:300]
+        error = traceback.format_exc(limit=6)
+    return {"run": run, "status": status, "error": error,
+            "wall_time": time.perf_counter() - t0, "ramp_samples": ramp, "rows": rows}
+
+
+def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
+              t0: float) -> tuple[list[dict], int]:
+    from scenarios.closed_loop import repeat_program
+    from scenarios.metrics import EVENT_NAMES, compare_runs, improvement
+    from scenarios.motion import MotionProgram
+
+    cosim = _master()
+    m = config["motion"]
+    cvals = dict(config["controller"])
+    h = float(cvals["sample_period"])
+    one = MotionProgram.standard(speed=m["speed"], move=m["move"], rest=m["rest"],
+                                 lead=m["lead"], sample_period=h)
+    cycles = int(config["cycles"])
+    prog, _ = repeat_program(one, cycles)
+    n1, n = len(one.u_ref), len(prog.u_ref)
+    plant_start = dict(config["plant"])
+    drift = {name: (float(plant_start[name]), float(end))
+             for name, end in config.get("drift", {}).items()}
+    every = int(round(float(config.get("drift_step", 0.05)) / h))
+    stepper = _Stepper(drift, n, every, t0 + float(config["timeout"]))
+    plant_path = Path(fmu_paths["plant"])
+    ctrl_path = Path(fmu_paths["controller"])
+
+    def plant() -> Any:
+        return cosim.FmuInstance(plant_path, "plant", plant_start)
+
+    def open_loop(u: np.ndarray) -> dict:
+        with plant() as p:
+            r = cosim.open_loop(p, u, h, on_step=stepper)
+        _check_finite("open loop", r)
+        return r
+
+    def closed(values: Mapping[str, Any], label: str) -> dict:
+        with plant() as p, cosim.FmuInstance(ctrl_path, "sac", values) as c:
+            r = cosim.closed_loop(p, c, prog.u_ref, prog.direction, h, record=("u_c",),
+                                  on_step=stepper)
+        _check_finite(label, r)
+        return r
+
+    without = open_loop(prog.u_ref)
+    ff = closed({**cvals, "enable_control": False}, "feed-forward")
+    with_ = closed(cvals, "with control")
+
+    def per_cycle(other: Mapping[str, np.ndarray]) -> list[dict]:
+        out = []
+        for c in range(cycles):
+            sl = slice(c * n1, (c + 1) * n1)
+            out.append(compare_runs(without["y"][sl], other["y"][sl], without["velocity"][sl],
+                                    other["velocity"][sl], one.events, h))
+        return out
+
+    m_with, m_ff = per_cycle(with_), per_cycle(ff)
+    delays = [cm[e]["motion_delay"] for cm in m_with for e in EVENT_NAMES]
+    budget = max(0.0, float(np.nanmax(delays))) if np.any(np.isfinite(delays)) else 0.0
+    best = None
+    for L in config["ramp_samples"]:
+        r = open_loop(ramp_reference(prog.u_ref, int(L))) if L > 1 else without
+        mr = per_cycle(r)
+        d = [cm[e]["motion_delay"] for cm in mr for e in EVENT_NAMES]
+        worst = float(np.nanmax(d)) if np.any(np.isfinite(d)) else 0.0
+        if L > 1 and not worst <= budget + 1e-12:
+            continue
+        score = float(np.mean([cm[e]["J_improvement"] for cm in mr for e in EVENT_NAMES]))
+        if best is None or score > best[0]:
+            best = (score, int(L), mr)
+    _, ramp_L, m_ramp = best
+    limit = float(cvals["correction_limit"])
+    uc = np.abs(with_["u_c"])
+    at_limit = uc >= limit * (1.0 - 1e-9)
+    rows = []
+    for c in range(cycles):
+        for e in EVENT_NAMES:
+            a, f, r = m_with[c][e], m_ff[c][e], m_ramp[c][e]
+            k0 = c * n1 + one.events[e]
+            from scenarios.metrics import J_SAMPLES
+            rows.append({
+                "event": e, "cycle": c + 1, "phase": "cold" if c == 0 else "warm",
+                "J_without": a["J_without"], "J_ff": f["J_with"], "J_with": a["J_with"],
+                "J_ramp": r["J_with"], "improvement": a["J_improvement"],
+                "improvement_vs_ff": improvement(f["J_with"], a["J_with"]),
+                "improvement_ramp": r["J_improvement"],
+                "p2p_without": a["p2p_without"], "p2p_with": a["p2p_with"],
+                "p2p_improvement": a["p2p_improvement"],
+                "settling_without": a["settling_without"], "settling_with": a["settling_with"],
+                "motion_delay": a["motion_delay"], "motion_delay_ff": f["motion_delay"],
+                "motion_delay_ramp": r["motion_delay"], "ramp_samples": ramp_L,
+                "limit_samples": int(np.count_nonzero(at_limit[k0:k0 + J_SAMPLES])),
+            })
+    for row in rows:
+        for k, v in row.items():
+            if isinstance(v, float) and math.isinf(v):
+                row[k] = float("nan")
+    return rows, ramp_L
