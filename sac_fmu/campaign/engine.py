@@ -194,7 +194,7 @@ def run_dask(runs: Sequence[RunSpec], fmu_files: dict, store: ResultStore,
         if scheduler is None:
             n = workers or os.cpu_count() or 1
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+                                   dashboard_address=":0")
             own.append(cluster)
             client = Client(cluster)
         else:
