@@ -42,7 +42,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from fmu_src.master import FmuInstance, drive, instantiate_logged, run_libcosim  # noqa: F401
+from fmu_src.master import FmuInstance, drive, run_libcosim
 from fmu_src.validation import UsageError
 
 #: Number of communication steps of each validation segment.
