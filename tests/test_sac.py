@@ -194,7 +194,7 @@ def test_set_state_rejects_foreign_dicts():
     with pytest.raises(ValueError, match="version"):
         sac.set_state({"version": "something else"})
     st = sac.get_state()
-    del st["kf"]
+    del st["parts"]["model"]
     with pytest.raises(ValueError, match="missing"):
         sac.set_state(st)
 
@@ -283,7 +283,7 @@ def test_increment_model_in_use_equals_arx_recursion_on_increments():
     r, prog = _closed_loop(PRESETS["default"])
     sac = SupervisoryAdaptiveController(PRESETS["default"])
     run_closed_loop(PlantParameters(arm_extension=ARM["extended"]), sac, prog)
-    k, a, b = sac._order, sac._a[: sac._order], sac._b[: sac._order]
+    k, a, b = sac.model.order, sac.model.a[: sac.model.order], sac.model.b[: sac.model.order]
     A, B, C = sac.kf.A, sac.kf.B, sac.kf.C
     rng = np.random.default_rng(0)
     u = rng.standard_normal(60)
@@ -312,7 +312,7 @@ def test_direction_memory_restores_the_model_of_the_new_direction():
     first_minus = ev["start(-X)"] - n
     # up to the end of the first -X move and its estimation window
     _, out = _drive(sac, plant, prog, 0, ev["start(+X)"] + 1, out)
-    stored_minus = sac._mem["-1"]
+    stored_minus = sac.memory.store["-1"]
     # the -X entry was stored at the second +X start: the model learnt during the first -X move
     assert stored_minus["order"] >= 1
     ident_S = stored_minus["est"]["ident"]["S"].copy()
@@ -321,16 +321,16 @@ def test_direction_memory_restores_the_model_of_the_new_direction():
     assert first_minus < ev["start(-X)"]
     # at the second reversal the -X information matrix is back in the identifier
     S_now = sac.ident.get_state()["S"]
-    stored_plus_S = sac._mem["1"]["est"]["ident"]["S"]
+    stored_plus_S = sac.memory.store["1"]["est"]["ident"]["S"]
     # one update (this sample) separates the restored S from the stored one
     lam = p.forgetting
     assert np.linalg.norm(S_now - lam * ident_S) < np.linalg.norm(S_now - lam * stored_plus_S)
-    assert not np.array_equal(a_minus, sac._mem["1"]["a"])
+    assert not np.array_equal(a_minus, sac.memory.store["1"]["a"])
     # without the memory the identifier continues from the +X information
     sac2 = SupervisoryAdaptiveController(p.replace(direction_memory=False))
     plant2 = CMMPlant(PlantParameters(arm_extension=ARM["extended"]))
     _drive(sac2, plant2, prog, 0, ev["start(-X)"] + 1, plant2.outputs())
-    assert sac2._mem == {}
+    assert sac2.memory.store == {}
 
 
 # ------------------------------------------------------------- closed loop
@@ -381,7 +381,7 @@ def test_stability_check_agrees_with_python_control_poles():
         for k in range(0, len(prog.u_ref), 97):
             _, out = _drive(sac, plant, prog, k, min(k + 97, len(prog.u_ref)), out)
             A, B = sac.kf.A, sac.kf.B
-            if sac._law is None and not sac._model_ok and not np.any(sac._b):
+            if sac.model.law is None and not sac.model.ok and not np.any(sac.model.b):
                 continue
             from controller.predictive import PredictiveLaw
             law = PredictiveLaw(A, B, sac.kf.C, params.horizon, params.control_weight,
@@ -389,7 +389,7 @@ def test_stability_check_agrees_with_python_control_poles():
             cl = control.ss(A - np.outer(B, law.Kx), B.reshape(-1, 1), np.eye(A.shape[0]),
                             np.zeros((A.shape[0], 1)), dt=H)
             stable = bool(np.max(np.abs(cl.poles())) < params.stability_margin) and bool(np.any(law.g))
-            assert sac._model_ok == stable
+            assert sac.model.ok == stable
             checked += 1
         assert checked >= 5
 
@@ -400,15 +400,15 @@ def test_order_change_rule_is_asymmetric_and_conservative():
                                         order_persistence_down=5)
     accepted = []
     for k in (6, 5, 6, 6, 6, 2, 3, 2, 2, 2, 5, 3, 3, 3, 3):
-        sac._accept_order(k)
-        accepted.append(sac._acc_order)
+        sac.order.accept(k)
+        accepted.append(sac.order.accepted)
     # 6,5,6 -> 5 (smallest of the run); 6,6 too short; then five indications below:
     # 2,3,2,2,2 -> 3 (largest of the run); 5 breaks nothing (up, 1 of 3); 3 = current
     assert accepted == [4, 4, 5, 5, 5, 5, 5, 5, 5, 3, 3, 3, 3, 3, 3]
     off = SupervisoryAdaptiveController(n_max=8, n_init=4, supervise_order=False)
     for k in (6, 2, 7):
-        off._accept_order(k)
-        assert off._acc_order == k
+        off.order.accept(k)
+        assert off.order.accepted == k
 
 
 def test_regressors_rebuilt_exactly_after_frozen_periods():
@@ -641,10 +641,10 @@ def test_transient_after_a_false_alarm_ends_on_the_noise_floor():
         plant = CMMPlant(PlantParameters(arm_extension=ARM["retracted"], seed=2))
         k0 = int(prog.events["stop(+X)"]) + 100
         rows, out = _drive(sac, plant, prog, 0, k0, plant.outputs())
-        assert rows[-1]["mode"] == 1 and sac._model_validated
-        floor = sac._res_var
-        sac._enter_transient()          # what a residual alarm does (paper 3.2)
-        assert sac._tr_floor == floor
+        assert rows[-1]["mode"] == 1 and sac.model.validated
+        floor = sac.change.res_var
+        sac.transient.enter()          # what a residual alarm does (paper 3.2)
+        assert sac.transient.floor == floor
         rows, out = _drive(sac, plant, prog, k0, int(prog.events["start(-X)"]), out)
         modes = np.array([r["mode"] for r in rows])
         assert modes[0] == 0
