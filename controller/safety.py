@@ -52,7 +52,8 @@ a model that has not shown its predictive ability yet.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+
+from controller.part import Part
 
 __all__ = ["SafetySettings", "SafetySupervisor"]
 
@@ -108,16 +109,29 @@ class SafetySettings:
             raise ValueError(f"safety qualify_ratio must be > 0, got {self.qualify_ratio!r}")
 
 
-class SafetySupervisor:
+class SafetySupervisor(Part):
     """Authority of the correction (see the module docstring).
 
     Parameters
     ----------
     settings : SafetySettings
+
+    Attributes
+    ----------
+    alpha : float
+        Authority of the next sample's correction, in [0, 1].
+    ceiling : float
+        Largest authority allowed now (halved on a trip, recovering).
+    tripped, hurt : bool
+        Waiting for a model that predicts; the correction hurt this sample.
+    trips : int
+        Number of trips so far.
+    since_trip : int
+        Samples since the last trip (the controller re-identifies after one).
     """
 
-    _FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
-               "passive", "limit_count", "us_prev", "hurt", "ceiling")
+    FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
+              "passive", "limit_count", "us_prev", "hurt", "ceiling", "since_trip", "_ey_lag")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -136,6 +150,7 @@ class SafetySupervisor:
         self.limit_count = 0
         self.us_prev = 0.0
         self.hurt = False
+        self.since_trip = 10 ** 9
 
     def model_renewed(self) -> None:
         """Tell the supervisor that a newly estimated model is in use."""
@@ -172,6 +187,7 @@ class SafetySupervisor:
         s = self.s
         if not s.enabled:
             return 1.0
+        self.since_trip += 1
         gq = 1.0 / _Q_MEMORY
         self.qe += gq * (e2 * e2 - self.qe)
         self.qy += gq * (yc * yc - self.qy)
@@ -211,6 +227,7 @@ class SafetySupervisor:
             self.tripped = True
             self.renewed = False
             self.trips += 1
+            self.since_trip = 0
         if self.tripped:
             if (self.renewed and adaptive and self.qy > _QUALIFY_FLOOR * max(noise_var, 0.0)
                     and self.qe < s.qualify_ratio * self.qy):
@@ -220,29 +237,3 @@ class SafetySupervisor:
         elif adaptive:
             self.alpha = min(self.ceiling, self.alpha + 1.0 / s.rise_samples)
         return self.alpha
-
-    # ------------------------------------------------------------------ state
-    def get_state(self) -> dict[str, Any]:
-        """State as a dict of plain values (copies)."""
-        st = {k: getattr(self, k) for k in self._FIELDS}
-        st["ey_lag"] = list(self._ey_lag)
-        return st
-
-    def set_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`get_state` output.
-
-        Raises
-        ------
-        ValueError
-            Missing keys or lag buffers of the wrong length.
-        """
-        missing = (set(self._FIELDS) | {"ey_lag"}) - set(state)
-        if missing:
-            raise ValueError(f"safety state is missing keys {sorted(missing)}")
-        if len(state["ey_lag"]) != _LAGS + 1:
-            raise ValueError(f"safety state ey_lag must have {_LAGS + 1} entries, "
-                             f"got {len(state['ey_lag'])}")
-        for k in self._FIELDS:
-            setattr(self, k, state[k])
-        self.alpha = float(self.alpha)
-        self._ey_lag = [float(v) for v in state["ey_lag"]]

@@ -151,7 +151,7 @@ def test_state_round_trip_bit_identical():
         assert a.update(y, 0.1 * y, -y, 1.0, False, True, NOISE) == \
             b.update(y, 0.1 * y, -y, 1.0, False, True, NOISE)
         assert a.hurt == b.hurt
-    with pytest.raises(ValueError, match="missing keys"):
+    with pytest.raises(ValueError, match="state is missing"):
         b.set_state({"alpha": 1.0})
 
 
