@@ -60,13 +60,36 @@ def _extension_list(extension: np.ndarray | None, n: int) -> list[float] | None:
     return [float(v) for v in ext]
 
 
+def _disturbance_lists(disturbance: dict | None, n: int) -> tuple[list | None, list | None]:
+    if not disturbance:
+        return None, None
+    unknown = set(disturbance) - {"base_acceleration", "probe_force"}
+    if unknown:
+        raise ValueError(f"disturbance keys must be base_acceleration, probe_force, "
+                         f"got {sorted(unknown)}")
+    out = []
+    for name in ("base_acceleration", "probe_force"):
+        v = disturbance.get(name)
+        if v is None:
+            out.append(None)
+            continue
+        arr = np.asarray(v, dtype=float)
+        if arr.shape != (n,):
+            raise ValueError(f"{name} must have one value per sample, shape ({n},), "
+                             f"got {arr.shape}")
+        out.append([float(x) for x in arr])
+    return out[0], out[1]
+
+
 def run_open_loop(plant_params: PlantParameters, program: MotionProgram,
-                  extension: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                  extension: np.ndarray | None = None,
+                  disturbance: dict | None = None) -> dict[str, np.ndarray]:
     """Plant driven by ``u = u_ref``.
 
     ``extension`` (optional, shape (N,)): the arm extension over each sample
     interval (the arm moving in Z/Y during the run), set before the step
-    whenever it changes.
+    whenever it changes.  ``disturbance`` (optional): ``{"base_acceleration":
+    (N,) m/s^2, "probe_force": (N,) N}``, held over each sample interval.
 
     Returns
     -------
@@ -81,12 +104,17 @@ def run_open_loop(plant_params: PlantParameters, program: MotionProgram,
     vel = np.empty(n)
     pos = np.empty(n)
     ext = _extension_list(extension, n)
+    ba, pf = _disturbance_lists(disturbance, n)
     out = plant.outputs()
     for k in range(n):
         y[k], vel[k], pos[k] = out
         if ext is not None and ext[k] != plant.arm_extension:
             plant.set_arm_extension(ext[k])
-        out = plant.step(u_ref[k], h)
+        if ba is None and pf is None:
+            out = plant.step(u_ref[k], h)
+        else:
+            out = plant.step(u_ref[k], h, base_acceleration=0.0 if ba is None else ba[k],
+                             probe_force=0.0 if pf is None else pf[k])
     return {"t": np.arange(n) * h, "u": np.asarray(u_ref), "y": y, "velocity": vel, "position": pos}
 
 
@@ -95,11 +123,12 @@ def run_closed_loop(plant_params: PlantParameters, controller: Any, program: Mot
                                                "estimating", "abrupt_change", "y_pred2",
                                                "noise_mean", "residual", "identifiable"),
                     exchange: str = "jacobi",
-                    extension: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                    extension: np.ndarray | None = None,
+                    disturbance: dict | None = None) -> dict[str, np.ndarray]:
     """Plant in closed loop with ``controller`` (anything with ``step(y, u_ref, direction)``).
 
-    ``extension`` (optional, shape (N,)): arm extension per sample, as in
-    :func:`run_open_loop`.
+    ``extension`` (optional, shape (N,)): arm extension per sample, and
+    ``disturbance`` (optional), as in :func:`run_open_loop`.
 
     ``exchange="jacobi"`` (default) is the contract's timing: the ``u``
     computed from ``y(t_k)`` is applied over ``[t_k + h, t_k + 2h]`` (one
@@ -127,6 +156,7 @@ def run_closed_loop(plant_params: PlantParameters, controller: Any, program: Mot
         raise ValueError(f"exchange must be 'jacobi' or 'gauss-seidel', got {exchange!r}")
     jacobi = exchange == "jacobi"
     ext = _extension_list(extension, n)
+    ba, pf = _disturbance_lists(disturbance, n)
     out = plant.outputs()
     step = controller.step
     u_prev = 0.0
@@ -142,7 +172,11 @@ def run_closed_loop(plant_params: PlantParameters, controller: Any, program: Mot
             uk, u_prev = u_prev, uk
         for name in record:
             rec[name][k] = o[name]
-        out = plant.step(uk, h)
+        if ba is None and pf is None:
+            out = plant.step(uk, h)
+        else:
+            out = plant.step(uk, h, base_acceleration=0.0 if ba is None else ba[k],
+                             probe_force=0.0 if pf is None else pf[k])
     res = {"t": np.arange(n) * h, "u_ref": np.asarray(u_ref), "direction": np.asarray(dirs),
            "u": u, "y": y, "velocity": vel, "position": pos,
            # the command the plant applied over [t_k, t_k + h]
