@@ -90,12 +90,34 @@ def plant_run(index: int, overrides: dict | None = None, family_seed: int = 0,
     pp = fam.plant_parameters(seed=index)
     if plant_overrides:
         pp = dataclasses.replace(pp, **plant_overrides)
+    n = 2 * len(MotionProgram.standard().u_ref)
+    ext = (extension_schedule(fam.parameters["arm_extension"], fam.arm_extension_final, n)
+           if drift else None)
+    out = _runs(pp, ext, overrides, ramp_samples)
+    out.update({"index": int(index),
+                "arm_extension": [fam.parameters["arm_extension"], fam.arm_extension_final]})
+    return out
+
+
+def preset_run(preset: str, seed: int, overrides: dict | None = None,
+               ramp_samples: int = RAMP_SAMPLES) -> dict:
+    """As :func:`plant_run` on an arm preset of the default plant, noise ``seed``, no drift."""
+    from plant_models import PRESETS, PlantParameters
+
+    pp = PlantParameters(arm_extension=PRESETS[preset], seed=int(seed))
+    out = _runs(pp, None, overrides, ramp_samples)
+    out.update({"index": f"{preset}/{seed}", "arm_extension": [PRESETS[preset]] * 2})
+    return out
+
+
+def _runs(pp: Any, ext: np.ndarray | None, overrides: dict | None, ramp_samples: int) -> dict:
+    """The four runs (none, ff, fb, ramp) on plant ``pp``; per-event figures."""
+    import dataclasses
+
     base = MotionProgram.standard()
     prog, _ = repeat_program(base, 2)
     n1 = len(base.u_ref)
     n = len(prog.u_ref)
-    ext = (extension_schedule(fam.parameters["arm_extension"], fam.arm_extension_final, n)
-           if drift else None)
     h = prog.sample_period
     params = ControllerParameters().replace(**(overrides or {}))
     none = run_open_loop(pp, prog, extension=ext)
@@ -125,13 +147,12 @@ def plant_run(index: int, overrides: dict | None = None, family_seed: int = 0,
                 "order_fb": float(np.mean(fb["order"][k0:k1])),
                 "mode1_fb": float(np.mean(fb["mode"][k0:k1])),
             })
-    return {"index": int(index), "events": rows,
+    return {"events": rows,
             "noise_floor": float(J_SAMPLES * pp.noise_std ** 2),
             # what no controller changes: the sensor bias and the noise in the 256 samples
             "bias_floor": float(J_SAMPLES * (pp.sensor_bias ** 2 + pp.noise_std ** 2)),
             "sat_fraction": float(at_lim.mean()),
-            "order_mean": float(np.mean(fb["order"])),
-            "arm_extension": [fam.parameters["arm_extension"], fam.arm_extension_final]}
+            "order_mean": float(np.mean(fb["order"]))}
 
 
 def _imp(ref: np.ndarray, val: np.ndarray) -> np.ndarray:
@@ -175,8 +196,13 @@ def summarize(results: list[dict]) -> dict:
     return out
 
 
-def _indices(spec: str) -> list[int]:
-    out: list[int] = []
+def _indices(spec: str) -> list:
+    """``0:40`` / ``1,5,7`` / ``presets`` (the three arm presets x seeds 0-11) /
+    ``presets:mid`` (one preset x seeds 0-11)."""
+    if spec.startswith("presets"):
+        names = spec.split(":")[1:] or ["retracted", "mid", "extended"]
+        return [f"{p}/{s}" for p in names for s in range(12)]
+    out: list = []
     for part in spec.split(","):
         if ":" in part:
             a, b = part.split(":")
@@ -191,16 +217,25 @@ def run_many(indices: list[int], overrides: dict, workers: int = 2, **kw: Any) -
     return run_sets(indices, [overrides], workers, **kw)[0]
 
 
-def run_sets(indices: list[int], override_sets: list[dict], workers: int = 2,
+def _one(item: Any, overrides: dict, **kw: Any) -> dict:
+    if isinstance(item, str):          # "preset/seed"
+        name, seed = item.split("/")
+        kw.pop("drift", None)
+        return preset_run(name, int(seed), overrides, **kw)
+    return plant_run(item, overrides, **kw)
+
+
+def run_sets(indices: list, override_sets: list[dict], workers: int = 2,
              **kw: Any) -> list[list[dict]]:
-    """:func:`plant_run` for every index and every override set, on one LocalCluster."""
+    """:func:`plant_run` (or :func:`preset_run` for ``"preset/seed"`` items) for every
+    item and every override set, on one LocalCluster (2 workers, 1 thread each)."""
     if workers <= 1:
-        return [[plant_run(i, ov, **kw) for i in indices] for ov in override_sets]
+        return [[_one(i, ov, **kw) for i in indices] for ov in override_sets]
     from dask.distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
-        futs = [client.map(plant_run, indices, overrides=ov, pure=False, **kw)
+        futs = [client.map(_one, indices, overrides=ov, pure=False, **kw)
                 for ov in override_sets]
         return [client.gather(f) for f in futs]
 
@@ -228,7 +263,8 @@ def format_summary(s: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plants", default="0:40", help="indices, e.g. 0:40 or 1000:1200 or 1,5,7")
+    ap.add_argument("--plants", default="0:40",
+                    help="indices, e.g. 0:40 or 1000:1200 or 1,5,7, or 'presets'")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="controller parameter override (repeatable)")
     ap.add_argument("--ramp", type=int, default=RAMP_SAMPLES, help="ramp baseline length (samples)")

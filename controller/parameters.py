@@ -434,10 +434,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("safety", bool, True, None, None, "",
        "safety supervisor: authority of the correction in [0, 1], dropped when the "
        "correction hurts, returned only on a model that predicts (controller/safety.py)"),
-    _S("safety_growth", float, 1.2, 1.0, None, "",
-       "energy growth ratio of y_c from one 24-sample block to the next, in 3 consecutive "
-       "blocks while u_s is constant, that counts as a hurting correction",
-       min_inclusive=False),
+    _S("safety_growth", float, 2.5, 1.0, None, "",
+       "energy growth ratio of y_c over 48 samples while u_s is constant, spread over "
+       "its four 12-sample blocks, that counts as a hurting correction", min_inclusive=False),
     _S("safety_limit_run", int, 2, 1, 1000000, "sample",
        "consecutive samples of the correction at correction_limit that count as hurting"),
     _S("safety_fall_samples", int, 4, 1, 1000000, "sample",

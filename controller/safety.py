@@ -16,25 +16,25 @@ Hurt tests (any one trips the supervisor)
   passive: without a correction its vibration energy can only decay (or
   stay at a disturbance's level).  With block energies
   ``B_k = sum y_c^2`` over consecutive blocks of ``D = _LAG`` samples, at
-  the end of each block::
+  the end of each block (all ``M + 1 = _LAGS + 1`` blocks in the passive
+  phase, the authority above 0, ``b = c D sigma^2`` a noise floor with
+  ``c = _FLOOR`` and ``sigma^2`` the residual variance of the identifier)::
 
-      B_{k-j} > g B_{k-j-1} + c D sigma^2    for j = 0, 1, ..., _LAGS - 1
+      G = B_k / (B_{k-M} + b) > g    and    max_j B_{k-j} / (B_{k-j-1} + b) < G^(3/4)
 
-  (``g = safety_growth``, ``sigma^2`` the residual variance of the
-  identifier, ``c = _FLOOR``), the blocks all in the passive phase and the
-  authority above 0, counts as hurt: the energy grew by more than ``g`` in
-  each of ``_LAGS`` consecutive blocks, which for a passive structure only
-  the correction can do (an unstable loop of model + law on the real plant
-  grows exponentially: a pole of modulus ``rho`` multiplies the block
-  energy by ``rho^(2D)``).  A disturbance does not: an impulse (a probe
-  touch) raises the energy in one or two blocks and then it decays, and a
-  stationary vibration that starts rises within two blocks and then stays.
+  counts as hurt (``g = safety_growth``): the energy grew by more than
+  ``g`` within ``M D`` = 48 samples, *spread over the blocks*, which for a
+  passive structure only the correction can do (an unstable loop of model
+  + law on the real plant grows exponentially: a pole of modulus ``rho``
+  multiplies the energy by ``rho^(2 M D)``, evenly).  A disturbance does
+  not: an impulse (a probe touch) or the onset of a stationary vibration
+  raises the energy in one jump (one block ratio carries all of ``G``).
 
 Reaction and return
 -------------------
 On a trip the authority falls linearly to 0 within ``safety_fall_samples``
 samples and the supervisor is *tripped*; the authority allowed from then on
-(the *ceiling*) is half the authority at which the correction hurt (a loop
+(the *ceiling*) is a quarter of the authority at which the correction hurt (a loop
 of plant and scaled law is stable for a small enough authority: the plant
 is passive), recovering linearly to 1 over ``_CEILING_RECOVERY`` samples
 (10 s at 400 Hz) without a trip.  While tripped the controller re-identifies (the
@@ -58,15 +58,17 @@ from controller.part import Part
 __all__ = ["SafetySettings", "SafetySupervisor"]
 
 #: Block length D (samples) of the growth test.
-_LAG = 24
-#: Consecutive block-to-block growths that count as hurt.
-_LAGS = 3
+_LAG = 12
+#: Blocks M over which the growth is measured.
+_LAGS = 4
 #: Noise-floor multiple c added to the y-energy growth threshold.
 _FLOOR = 4.0
 #: Memory (samples) of the energies of the qualification test.
 _Q_MEMORY = 32.0
 #: y_c must carry this many times the noise variance to qualify a model.
 _QUALIFY_FLOOR = 20.0
+#: Fraction of the authority at a trip that becomes the ceiling.
+_CEILING_FACTOR = 0.25
 #: Samples for the authority ceiling to recover from 0 to 1 after a trip.
 _CEILING_RECOVERY = 4000.0
 
@@ -80,8 +82,8 @@ class SafetySettings:
     enabled : bool
         False: authority 1 always, no tests (the former behaviour).
     growth : float
-        Energy growth ratio ``g`` (> 1) from one block of ``_LAG`` samples to
-        the next, in ``_LAGS`` consecutive blocks, in a passive phase.
+        Energy growth ratio ``g`` (> 1) over ``_LAGS`` blocks of ``_LAG``
+        samples, spread over the blocks, in a passive phase.
     limit_run : int
         Consecutive samples at the correction bound that count as hurt.
     fall_samples, rise_samples : int
@@ -92,7 +94,7 @@ class SafetySettings:
     """
 
     enabled: bool = True
-    growth: float = 1.2
+    growth: float = 2.5
     limit_run: int = 2
     fall_samples: int = 4
     rise_samples: int = 100
@@ -212,18 +214,20 @@ class SafetySupervisor(Part):
                 hurt = True
             elif done and self.passive >= len(ring) * _LAG:
                 floor = _FLOOR * _LAG * max(noise_var, 0.0)
-                # (growth) B_{k-j} > g B_{k-j-1} + c D sigma^2, j = 0.._LAGS-1:
-                # a passive structure's energy cannot grow block after block
+                # (growth) G = B_k / (B_{k-M} + b) > g, spread: every block ratio < G^(3/4)
                 n = len(ring)
                 p0 = self.pos - 1          # newest block
-                hurt = all(ring[(p0 - j) % n] > s.growth * ring[(p0 - j - 1) % n] + floor
-                           for j in range(_LAGS))
+                total = ring[p0 % n] / (ring[(p0 - _LAGS) % n] + floor + 1e-300)
+                if total > s.growth:
+                    jump = max(ring[(p0 - j) % n] / (ring[(p0 - j - 1) % n] + floor + 1e-300)
+                               for j in range(_LAGS))
+                    hurt = jump < total ** 0.75
         self.hurt = hurt
         self.ceiling = min(1.0, self.ceiling + 1.0 / _CEILING_RECOVERY)
         if hurt:
             if not self.tripped:
-                # the loop hurt at this authority: come back at half of it at most
-                self.ceiling = 0.5 * self.alpha
+                # the loop hurt at this authority: come back at a quarter of it at most
+                self.ceiling = _CEILING_FACTOR * self.alpha
             self.tripped = True
             self.renewed = False
             self.trips += 1

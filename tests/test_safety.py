@@ -7,7 +7,7 @@ import pytest
 from controller import ControllerParameters, SupervisoryAdaptiveController
 from controller.safety import _LAG, _LAGS, SafetySettings, SafetySupervisor
 
-W = 2 * math.pi * 25.0 * 0.0025     # 25 Hz at 400 Hz: y^2 has 3 whole periods per 24-sample block
+W = 2 * math.pi * 50.0 / 3 * 0.0025     # 16.7 Hz at 400 Hz: y^2 has 1 whole period per 12-sample block
 NOISE = 1e-8
 
 
@@ -75,22 +75,22 @@ def test_passive_decay_never_trips():
 
 
 def test_fast_growth_trips_and_authority_falls_within_fall_samples():
-    # energy ratio per block r^(2 D) = 1.02^48 = 2.6 > 1.2: trips once 4 blocks show it
+    # energy ratio over 4 blocks r^(2 M D) = 1.02^96 = 6.7 > 2.5, each block 1.6 < 6.7^0.75
     s = _qualified(SafetySettings(fall_samples=4))
     t = _run(s, 1.02)
-    assert t is not None and t <= (_LAGS + 2) * _LAG
+    assert t is not None and t <= (_LAGS + 3) * _LAG
     alphas = [s.alpha]
     for k in range(6):
         alphas.append(s.update(0.0, 0.0, 0.0, 1.0, False, True, NOISE))
     assert alphas[0] == pytest.approx(0.75)
     assert alphas[3] == 0.0 and np.all(np.diff(alphas) <= 0)
-    assert s.ceiling == pytest.approx(0.5, abs=2e-3)
+    assert s.ceiling == pytest.approx(0.25, abs=2e-3)
 
 
-@pytest.mark.parametrize("r, trips", [(1.0045, True), (1.003, False)])
+@pytest.mark.parametrize("r, trips", [(1.011, True), (1.008, False)])
 def test_slow_growth_boundary(r, trips):
-    # energy ratio per block r^(2 D): 1.0045 -> 1.24 (> 1.2: trips),
-    # 1.003 -> 1.155 (below 1.2: a growth this slow is not flagged)
+    # energy ratio over M = 4 blocks of D = 12, r^(2 M D): 1.011 -> 2.86 (> 2.5: trips),
+    # 1.008 -> 2.15 (below 2.5: a growth this slow is not flagged)
     s = _qualified()
     t = _run(s, r, n=1500)
     assert (t is not None) == trips
@@ -132,7 +132,7 @@ def test_ceiling_after_a_trip():
     s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # alpha rises by 1/10 to 0.7
     s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # trips at 0.7
     c = s.ceiling
-    assert c == pytest.approx(0.5 * 0.7, abs=1e-12)
+    assert c == pytest.approx(0.25 * 0.7, abs=1e-12)
     s.model_renewed()
     for t in range(400):
         y = 0.1 * math.sin(W * t)
@@ -171,3 +171,26 @@ def test_disabled_is_the_former_controller():
     c = SupervisoryAdaptiveController(p)
     assert c.safety.alpha == 1.0
     assert c.safety.update(1.0, 1.0, 1.0, 0.0, True, True, 0.0) == 1.0
+
+
+def test_closed_loop_on_a_family_plant_where_the_unsupervised_law_diverges():
+    # family plant 3 (never a preset), cold first cycle: without the supervisor the
+    # correction runs at its limit and J of stop(+X) is > 100x the feed-forward's;
+    # with it every event stays within 1.1 x J_ff + 256 sigma^2 (issue's safety bound)
+    from plant_models.family import draw_family_plant
+    from scenarios.closed_loop import run_closed_loop
+    from scenarios.motion import MotionProgram
+
+    fam = draw_family_plant(3)
+    pp = fam.plant_parameters(seed=3)
+    prog = MotionProgram.standard()
+    J = {}
+    for name, over in (("ff", dict(enable_control=False)), ("off", dict(safety=False)),
+                       ("on", {})):
+        c = SupervisoryAdaptiveController(ControllerParameters(**over))
+        r = run_closed_loop(pp, c, prog, record=("u_c",))
+        J[name] = {e: float(np.sum(r["y"][k:k + 256] ** 2)) for e, k in prog.events.items()}
+    floor = 256 * pp.noise_std ** 2
+    assert max(J["off"][e] / J["ff"][e] for e in J["ff"]) > 10.0
+    for e in J["ff"]:
+        assert J["on"][e] <= 1.1 * J["ff"][e] + floor, (e, J["on"][e], J["ff"][e])
