@@ -383,7 +383,7 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "transient mode 0 (smoothed reference only) after changes, divergence and failed "
        "closed-loop stability checks; False also disables the stability check"),
     # ---- project additions ------------------------------------------------
-    _S("shaping_samples", int, 30, 1, 4000, "sample",
+    _S("shaping_samples", int, 40, 1, 4000, "sample",
        "length L of a moving-average pre-filter of u_ref before eq. (15) (a step becomes a "
        "ramp over L samples: least rigid-body acceleration energy per motion delay); 1 = off"),
     _S("control_horizon", int, 5, 1, 200, "sample",
@@ -631,6 +631,7 @@ _PAPER_VALUES: dict[str, Any] = dict(
     control_horizon=1,       # eq. (10): one control move
     relative_weight=False,   # R in eq. (9) is absolute
     model_interval=1,        # Table 1 and eq. (10) every sample: the newest estimate in use
+    safety=False,            # the safety supervisor is this project's addition, not the paper's
 )
 
 #: Named parameter sets.
