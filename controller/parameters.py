@@ -102,8 +102,19 @@ Presets
       not reach the p2p target either (the first acceleration peak of a step
       is beyond any feedback's reach, one sample of computation delay plus
       3 ms servo delay).
-    * ``shaping_samples = 30``: a step of ``u_ref`` becomes a 75 ms ramp
-      (moving average).  Sweep L = 24-46 (24, 36, 40: seeds 0-1 warm; 28, 30,
+    * ``shaping_samples = 40`` (was 30 until the family study below): a
+      step of ``u_ref`` becomes a 100 ms ramp, the longest within the
+      100 ms motion budget.  On the plant family
+      (``benchmarks/feedback_family.py``, tuning plants 0-39, cold and
+      warm, the arm drifting in Z) with the safety supervisor on: warm J
+      improvement against a plain 100 ms ramp (no feedback) p10 / median
+      +0.3 / +7.3% with L = 40 against -23.9 / -3.0% with L = 30; the
+      feedback's own share (against ``enable_control = false``) median
+      7.3% (40) / 8.8% (30); motion delay at most 90 / 73 ms; correction
+      at its limit 0.06 / 0.00% of the samples; control_weight 1.5 instead
+      of 3 was unsafe (11 warm events above 1.1 J_ff, delay 895 ms).  The
+      evidence on the presets below is that of L = 30 (the former
+      default).  Former sweep on the presets L = 24-46 (24, 36, 40: seeds 0-1 warm; 28, 30,
       32, 34: seeds 0-3 cold and warm; 46: the old default, seed 0 warm):
       the mid settling target (-80%) needs L <= 32 (32: 80.3%, 34: 79.5%,
       36: 79.0%, 46: 75.5%: the ramp itself outlasts the settling allowed);
@@ -177,6 +188,22 @@ Presets
       ... / 410), recovery 2.95 / 2.95 / 1.45 / 1.45 s.  Window 200 with
       quiet 300 works on the full program too but never completes a quiet
       window in the short program (0.9 s segments).
+    * ``safety = True`` and ``safety_growth = 2.5``, ``safety_limit_run =
+      2``, ``safety_fall_samples = 4``, ``safety_rise_samples = 100``,
+      ``safety_qualify_ratio = 0.25``: the safety supervisor
+      (:mod:`controller.safety`).  Without it, on family plants the
+      defaults put the correction at its limit for up to 17% of the
+      samples and raise J up to 150x that of their own feed-forward (plants
+      0-3: 8 of 32 events above 1.1 J_ff); with it, on tuning plants 0-39
+      (L = 30): warm 0 of 160 events above 1.1 J_ff + 256 sigma^2, cold 6,
+      correction never at its limit.  The growth test went through three
+      forms on plant 3 (cold, the test ``tests/test_safety.py``): one lag
+      of 2x with the law's command energy (too many false trips while the
+      authority rose: warm median gain against ff 1.5%), three consecutive
+      block growths (too slow, and beaten by the beating of two modes:
+      stop(+X) J 6.7x J_ff), the spread growth over four blocks with a
+      ceiling of a quarter of the tripping authority (every event of that
+      run within 1.1 J_ff).
 ``PRESETS["paper"]``
     The paper's section 3.3 values (N_p = 4, R = 0.05, lambda = 0.99,
     N = 120, confidence 0.99, N_f = 3, n_max = 8, n_init = 2,
@@ -186,7 +213,9 @@ Presets
     sample (``model_interval = 1``; with 8, the former value: mean J 0.2 /
     4.3 / -12.1% against 0.3 / 4.5 / -12.4%, seed 0 warm).  Everything the
     paper does not specify keeps the project default (increment model,
-    estimation window, direction memory, correction limit).
+    estimation window, direction memory, correction limit), except the
+    safety supervisor (``safety = False``), an addition whose effect would
+    hide the published law's.
 
 Examples
 --------

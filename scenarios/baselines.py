@@ -32,6 +32,11 @@ for each controller:
     largest motion delay of the defaults at mid (measured in this run), so
     that both spend the same share of the motion budget: the like-for-like
     comparison.
+``linear ramp (100 ms)``
+    No controller: the plant FMU driven by the reference with every step
+    turned into a linear ramp of ``RAMP_SAMPLES`` = 40 samples (100 ms, the
+    whole motion budget; :func:`linear_ramp`).  The feedback has to do at
+    least as well as this plain feed-forward.
 ``reference shaping only``
     The controller FMU with the defaults and ``enable_control`` off: the
     defaults' reference rule (ramp shaping + eq. 15) without feedback, to
@@ -100,8 +105,8 @@ def linear_ramp(u_ref: np.ndarray, samples: int = RAMP_SAMPLES) -> np.ndarray:
 #: Controllers compared, in table order.
 CONTROLLERS: tuple[str, ...] = ("paper", "RLS + minimum variance", "fixed LQG (mid)",
                                 "fixed LQG (mid, slow observer)",
-                                "fixed LQG (mid, defaults' delay)", "reference shaping only",
-                                "defaults")
+                                "fixed LQG (mid, defaults' delay)", "linear ramp (100 ms)",
+                                "reference shaping only", "defaults")
 #: The fixed LQG rows.
 LQG_ROWS: tuple[str, ...] = ("fixed LQG (mid)", "fixed LQG (mid, slow observer)",
                              "fixed LQG (mid, defaults' delay)")
@@ -180,6 +185,10 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
     cache: dict[tuple[str, str], dict] = {}
 
     def controlled(preset: str, ctrl: str) -> dict:
+        if ctrl == "linear ramp (100 ms)" and (preset, ctrl) not in cache:
+            # no feedback: the plant FMU driven by the reference ramped over 100 ms
+            cache[(preset, ctrl)] = dict(cosim.run_uncontrolled(
+                dist, preset, linear_ramp(prog.u_ref, RAMP_SAMPLES), h, seed))
         if (preset, ctrl) not in cache:
             spec = FixedLQG(lqg[ctrl]) if ctrl in lqg else fmu_values[ctrl]
             cache[(preset, ctrl)] = cosim.run_controlled(
