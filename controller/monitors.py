@@ -187,12 +187,18 @@ class IdentifiabilityParameters:
     resume_after : int
         Consecutive identifiable samples before estimation resumes, >= 1
         (default 10).
+    min_pivot : float
+        Absolute floor (V^2) on the smallest pivot, >= 0 (default 0): the
+        data are identifiable only if the smallest pivot is at least
+        ``max(min_excitation / info_init, min_pivot)``.  The controller's
+        parameter ``identifiability_threshold``.
     """
 
     info_init: float = 1e6
     min_excitation: float = 100.0
     rcond_min: float = 1e-9
     resume_after: int = 10
+    min_pivot: float = 0.0
 
     def __post_init__(self) -> None:
         rho = float(self.info_init)
@@ -212,6 +218,10 @@ class IdentifiabilityParameters:
         if self.resume_after < 1:
             raise ValueError(f"resume_after must be an integer >= 1, got {self.resume_after}")
         object.__setattr__(self, "resume_after", int(self.resume_after))
+        m = float(self.min_pivot)
+        if not (math.isfinite(m) and m >= 0.0):
+            raise ValueError(f"min_pivot must be a finite number >= 0, got {self.min_pivot!r}")
+        object.__setattr__(self, "min_pivot", m)
 
 
 class IdentifiabilityMonitor:
@@ -231,7 +241,8 @@ class IdentifiabilityMonitor:
         elif kwargs:
             raise TypeError("give either params or keyword arguments, not both")
         self.params = params
-        self._floor = params.min_excitation / params.info_init
+        # the floor relative to the prior information 1/info_init, or the absolute one
+        self._floor = max(params.min_excitation / params.info_init, params.min_pivot)
         self._identifiable = False
         self._estimating = True
         self._run = 0

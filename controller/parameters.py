@@ -178,15 +178,17 @@ Presets
       quiet 300 works on the full program too but never completes a quiet
       window in the short program (0.9 s segments).
 ``PRESETS["paper"]``
-    The paper's section 3.3 values (N_p = 4, R = 0.05, lambda = 0.99,
-    N = 120, confidence 0.99, N_f = 3, n_max = 8, n_init = 2,
-    N_1 = N_2 = 50, F_alpha = 2.73, Delta = 0.1, a_s = 0.95), with the
-    paper's single-move law (eq. 10), an absolute control weight and eq. (15)
-    alone (``shaping_samples = 1``), and the newest estimate in use every
-    sample (``model_interval = 1``; with 8, the former value: mean J 0.2 /
-    4.3 / -12.1% against 0.3 / 4.5 / -12.4%, seed 0 warm).  Everything the
-    paper does not specify keeps the project default (increment model,
-    estimation window, direction memory, correction limit).
+    The published algorithm after the errata, nothing added: the paper's
+    section 3.3 values (N_p = 4, R = 0.05 absolute, lambda = 0.99, N = 120,
+    confidence 0.99, N_f = 3 in both directions, n_max = 8, n_init = 2,
+    N_1 = N_2 = 50, F_alpha = 2.73, Delta = 0.1, a_s = 0.95), ARX on u
+    (eq. 1), estimation at every sample with the newest estimate in use,
+    the single-move law (eq. 10), eq. (15) alone, the cumulative mean
+    (eq. 11), no identifiability freeze (removed in the paper's experiment),
+    and none of the project's additions (no shaping, estimation windows,
+    direction memory, correction bound, stability check, stuck or mean-step
+    monitor); the transient mode lasts a fixed N_1 + N_2 = 100 samples.
+    What it gives, and why, is in docs/paper-fidelity.md.
 
 Examples
 --------
@@ -399,7 +401,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("noise_mean_forgetting", float, 1.0, 0.0, 1.0, "",
        "1 = cumulative mean eq. (11); < 1 = exponentially weighted mean", min_inclusive=False),
     _S("identifiability_threshold", float, 1e-10, 0.0, None, "V^2",
-       "estimation frozen while the windowed input/output energy is below this"),
+       "absolute floor on the smallest pivot of the information matrix (the windowed energy "
+       "of the least excited regressor direction): estimation frozen while it is below this "
+       "or below 100/info_init (only with supervise_identifiability)"),
     _S("transient_min_samples", int, 40, 0, 1000000, "sample",
        "minimum length of the transient mode after a change"),
     _S("transient_max_samples", int, 400, 0, 1000000, "sample",
@@ -434,6 +438,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("stuck_samples", int, 5, 0, 1000000, "sample",
        "stuck-measurement monitor: y(t) == y(t-1) exactly for this many consecutive samples "
        "freezes estimation and the mean and gives u = u_s until y moves (0 = off)"),
+    _S("stability_check", bool, True, None, None, "",
+       "check the closed-loop poles of model + law each time the law is rebuilt; a failure "
+       "gives u_c = 0 and mode 0 until a model passes (only with supervise_transient)"),
 )
 
 SPEC_BY_NAME: dict[str, ParameterSpec] = {s.name: s for s in PARAMETER_SPECS}
@@ -506,6 +513,7 @@ class ControllerParameters:
     mean_step_quiet: int = _default("mean_step_quiet")
     mean_step_z: float = _default("mean_step_z")
     stuck_samples: int = _default("stuck_samples")
+    stability_check: bool = _default("stability_check")
 
     def __post_init__(self) -> None:
         for spec in PARAMETER_SPECS:
@@ -588,28 +596,52 @@ assert [f.name for f in dataclasses.fields(ControllerParameters)] == [
     s.name for s in PARAMETER_SPECS], "ControllerParameters and PARAMETER_SPECS disagree"
 
 
-#: The paper's section 3.3 values with its single-move law, absolute weight and
-#: plain eq. (15) reference rule (no moving-average shaping).
+#: The published algorithm (paper sections 2 and 3.3) after the errata, nothing
+#: added; every value is argued in docs/paper-fidelity.md.
 _PAPER_VALUES: dict[str, Any] = dict(
-    shaping_samples=1,
-    sample_period=0.0025,   # 400 Hz
+    # section 3.3, item 1: 400 Hz
+    sample_period=0.0025,
+    # item 2: on-line modelling
     n_max=8,
     n_init=2,
     forgetting=0.99,
     order_window=120,
     order_confidence=0.99,
+    # item 3: predictive control, eq. (10): one move, absolute weight R in eq. (9)
     horizon=4,
     control_weight=0.05,
+    control_horizon=1,
+    relative_weight=False,
+    # item 4: supervision; N_f = 3 in both directions ("greater than N_f")
     order_persistence=3,
+    order_persistence_down=3,
     change_window_1=50,
     change_window_2=50,
     change_f_alpha=2.73,
     cusum_delta=0.1,
     smoothing=0.95,
-    order_persistence_down=3,  # the paper's N_f in both directions
-    control_horizon=1,       # eq. (10): one control move
-    relative_weight=False,   # R in eq. (9) is absolute
-    model_interval=1,        # Table 1 and eq. (10) every sample: the newest estimate in use
+    # eq. (1) and Table 1 step 1: ARX on u, estimated at every sample
+    increment_model=False,
+    estimation_window=0,
+    model_interval=1,
+    # eq. (11): the cumulative mean; section 3.3 has no other mean monitor
+    noise_mean_forgetting=1.0,
+    mean_step_threshold=0.0,
+    stuck_samples=0,
+    # identifiability: section 2.3 stops estimation only if M(t) is not positive
+    # definite (the information matrix here always is); the final Discussion
+    # removed the detection in the experiment: estimation never frozen
+    supervise_identifiability=False,
+    # eq. (15) alone on u_ref (no moving-average shaping)
+    shaping_samples=1,
+    # section 3.2: no direction memory, no correction bound, no stability check;
+    # the transient mode (u = u_s) lasts a fixed N_1 + N_2 = 100 samples after a
+    # change (the paper gives no end test)
+    direction_memory=False,
+    correction_limit=1e9,
+    stability_check=False,
+    transient_min_samples=100,
+    transient_max_samples=100,
 )
 
 #: Named parameter sets.

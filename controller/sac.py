@@ -104,8 +104,8 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
      cannot pass), and (c) the closed loop of model and law is stable with
      margin ``stability_margin``; or after ``transient_max_samples`` samples
      if (c) holds.
-   * stability check: each time the law is rebuilt, the eigenvalues of
-     model + law (``PredictiveLaw.is_stable``); a failure sends the
+   * stability check (``stability_check``): each time the law is rebuilt, the
+     eigenvalues of model + law (``PredictiveLaw.is_stable``); a failure sends the
      controller to mode 0 with ``u_c = 0`` until a model passes.
    * the model in use is renewed every ``model_interval`` samples while
      estimating (and at once on an order change or a move event); in between
@@ -128,7 +128,12 @@ key                type / shape               meaning
 ``loss``           ndarray (n_max,)           ``loss[i]`` = windowed RSS
                                               ``R_{i+1}(t, N)`` (V^2)
 ``residual``       float (V)                  a-priori residual, order n_max
-``y_pred2``        float (V)                  ``yhat(t+2|t)`` (mean included)
+``y_pred2``        float (V)                  ``yhat(t+2|t)`` from the Kalman
+                                              state (Fig. 7, mean included)
+``y_pred2_arx``    float (V)                  ``yhat(t+2|t)`` from the ARX
+                                              model in use on the measured
+                                              past (Fig. 6, mean included;
+                                              :mod:`controller.forecast`)
 ``noise_mean``     float (V)                  measurement mean (0 if off)
 ``identifiable``   bool                       identifiability holds
 ``estimating``     bool                       estimation running
@@ -149,6 +154,7 @@ from typing import Any
 import numpy as np
 
 from controller.change import Cusum, DirectionChange, ReferenceSmoother, VarianceChangeDetector
+from controller.forecast import ArxForecaster
 from controller.identification import DDSIdentifier, read_only
 from controller.monitors import CumulativeMean, ExponentialMean, IdentifiabilityMonitor
 from controller.order import OrderSelector
@@ -161,7 +167,7 @@ __all__ = ["SupervisoryAdaptiveController", "OUTPUT_NAMES", "ARRAY_OUTPUTS"]
 OUTPUT_NAMES: tuple[str, ...] = (
     "u", "u_s", "u_c", "order", "order_test", "a", "b", "loss", "residual",
     "y_pred2", "noise_mean", "identifiable", "estimating", "abrupt_change",
-    "variance_ratio", "cusum_high", "cusum_low", "mode",
+    "variance_ratio", "cusum_high", "cusum_low", "mode", "y_pred2_arx",
 )
 #: Outputs that are arrays of length ``n_max``.
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
@@ -206,7 +212,8 @@ class SupervisoryAdaptiveController:
             order_persistence=1)   # the F-test indication; acceptance rule below
         self.mean = (CumulativeMean() if p.noise_mean_forgetting >= 1.0
                      else ExponentialMean(p.noise_mean_forgetting))
-        self.ident_mon = IdentifiabilityMonitor(info_init=p.info_init)
+        self.ident_mon = IdentifiabilityMonitor(info_init=p.info_init,
+                                                min_pivot=p.identifiability_threshold)
         self.var_det = VarianceChangeDetector(p.change_window_1, p.change_window_2, p.change_f_alpha)
         self.cusum = Cusum(p.cusum_delta, p.cusum_h)
         self.dir_change = DirectionChange()
@@ -214,6 +221,7 @@ class SupervisoryAdaptiveController:
         nk = p.n_max + 1  # state dimension of the largest model in use
         self.kf = KalmanFilter(1, p_init=p.kalman_reset)
         self._law: PredictiveLaw | None = None
+        self._arx2 = ArxForecaster()   # y_pred2_arx: the model in use on the measured past
         # histories (newest last) of y_c and applied u, for the state rebuild
         self._hlen = nk + 2
         self._yh = [0.0] * self._hlen
@@ -338,6 +346,7 @@ class SupervisoryAdaptiveController:
             b_u = np.concatenate((b, [0.0])) - np.concatenate(([0.0], b))
         else:
             a_u, b_u = a, b
+        self._arx2.set_model(a_u, b_u)
         A, B, C = arx_to_observer_ss(a_u, b_u)
         n = A.shape[0]
         s2 = max((1.0 - self._lam) * self.ident.loss(order), 1e-12)
@@ -348,7 +357,7 @@ class SupervisoryAdaptiveController:
                                 p.relative_weight)
             # the stability check belongs to the transient supervision: without it the
             # law is used whatever its closed-loop poles (the unsupervised baseline)
-            ok = bool(law.g.any()) and (not p.supervise_transient
+            ok = bool(law.g.any()) and (not p.supervise_transient or not p.stability_check
                                           or law.is_stable(p.stability_margin))
         except ValueError:
             law, ok = None, False
@@ -357,10 +366,11 @@ class SupervisoryAdaptiveController:
         self._model_validated = False
 
     def _accept_order(self, k_test: int) -> None:
-        """Order-change rule (section 2.3): accept a new order only after a run of
-        consistent F-test indications, ``order_persistence`` samples for an increase,
-        ``order_persistence_down`` for a decrease; the accepted order is the most
-        conservative indication of the run (smallest increase, largest decrease)."""
+        """Order-change rule (section 2.3): accept a new order only when the run of
+        consistent F-test indications is greater than ``order_persistence`` (the
+        paper's N_f) for an increase, than ``order_persistence_down`` for a decrease;
+        the accepted order is the most conservative indication of the run (smallest
+        increase, largest decrease)."""
         p = self.params
         k = self._acc_order
         if not p.supervise_order:
@@ -381,7 +391,8 @@ class SupervisoryAdaptiveController:
             self._streak_count = 1
             self._streak_target = k_test
         need = p.order_persistence if d > 0 else p.order_persistence_down
-        if self._streak_count >= need:
+        # section 2.3: accepted iff the run of consistent tests is GREATER than N_f
+        if self._streak_count > need:
             self._acc_order = self._streak_target
             self._streak_dir = 0
             self._streak_count = 0
@@ -761,6 +772,7 @@ class SupervisoryAdaptiveController:
         # two-step prediction yhat(t+2|t) with u(t+1) = u(t); energies of the transient test
         e2 = yc - self._pred[0]           # y(t) - yhat(t|t-2)
         y2 = self.kf.two_step(u)
+        y2_arx = self._arx2.forecast(self._yh, self._uh, u)   # Fig. 6: ARX on the measured past
         self._pred[0] = self._pred[1]
         self._pred[1] = y2
         g = 1.0 / _TEST_MEMORY
@@ -822,7 +834,7 @@ class SupervisoryAdaptiveController:
             "identifiable": bool(self._identifiable), "estimating": bool(self._estimating),
             "abrupt_change": bool(abrupt), "variance_ratio": float(self.var_det.statistic),
             "cusum_high": float(self.cusum.high), "cusum_low": float(self.cusum.low),
-            "mode": int(self._mode),
+            "mode": int(self._mode), "y_pred2_arx": y2_arx + self._noise_mean,
         }
 
     # ------------------------------------------------------------------ state
@@ -921,6 +933,14 @@ class SupervisoryAdaptiveController:
         new._mem = copy.deepcopy(state["mem"])
         # the law is a deterministic function of the model in use (kf.A, kf.B, kf.C)
         new._law = None
+        if new.kf.has_model:
+            # the forecaster's model is the model in use (on u), as _set_model_coeffs sets it
+            k = new._order
+            a_k, b_k = new._a[:k], new._b[:k]
+            if params.increment_model:
+                a_k, b_k = (np.concatenate((a_k, [0.0])),
+                            np.concatenate((b_k, [0.0])) - np.concatenate(([0.0], b_k)))
+            new._arx2.set_model(a_k, b_k)
         if new._model_ok and new.kf.has_model:
             new._law = PredictiveLaw(new.kf.A, new.kf.B, new.kf.C, params.horizon,
                                      params.control_weight, params.control_horizon,

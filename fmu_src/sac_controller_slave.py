@@ -56,7 +56,9 @@ _SCALAR_OUTPUTS = {
     "order": ("Integer", "1", "Model order in use (accepted by the supervisor)"),
     "order_test": ("Integer", "1", "Order the F-test indicates this sample"),
     "residual": ("Real", "V", "Residual of the highest-order model"),
-    "y_pred2": ("Real", "V", "Two-step-ahead prediction of y"),
+    "y_pred2": ("Real", "V", "Two-step-ahead prediction of y from the Kalman state (Fig. 7)"),
+    "y_pred2_arx": ("Real", "V", "Two-step-ahead forecast of y from the ARX model in use and "
+                    "the measured past (Fig. 6)"),
     "noise_mean": ("Real", "V", "Estimated measurement mean (eq. 11)"),
     "identifiable": ("Boolean", "1", "The identifiability condition holds"),
     "estimating": ("Boolean", "1", "Parameter estimation is running (not frozen)"),

@@ -373,7 +373,8 @@ def test_stability_check_agrees_with_python_control_poles():
     import control
 
     prog = _program(1)
-    for params in (PRESETS["default"], PRESETS["paper"]):
+    # the paper preset has no stability check (an addition of this project): switched on here
+    for params in (PRESETS["default"], PRESETS["paper"].replace(stability_check=True)):
         sac = SupervisoryAdaptiveController(params)
         plant = CMMPlant(PlantParameters(arm_extension=ARM["mid"]))
         out = plant.outputs()
@@ -395,16 +396,17 @@ def test_stability_check_agrees_with_python_control_poles():
 
 
 def test_order_change_rule_is_asymmetric_and_conservative():
-    """N_f consecutive indications up, order_persistence_down down; most conservative order."""
+    """More than N_f consecutive indications up (section 2.3: "greater than N_f"), more
+    than order_persistence_down down; the most conservative order of the run."""
     sac = SupervisoryAdaptiveController(n_max=8, n_init=4, order_persistence=3,
                                         order_persistence_down=5)
     accepted = []
-    for k in (6, 5, 6, 6, 6, 2, 3, 2, 2, 2, 5, 3, 3, 3, 3):
+    for k in (6, 5, 6, 6, 6, 6, 2, 3, 2, 2, 2, 2, 5, 3):
         sac._accept_order(k)
         accepted.append(sac._acc_order)
-    # 6,5,6 -> 5 (smallest of the run); 6,6 too short; then five indications below:
-    # 2,3,2,2,2 -> 3 (largest of the run); 5 breaks nothing (up, 1 of 3); 3 = current
-    assert accepted == [4, 4, 5, 5, 5, 5, 5, 5, 5, 3, 3, 3, 3, 3, 3]
+    # 6,5,6 (3 = N_f) not yet; the 4th -> 5 (smallest of the run); 6,6 too short; then
+    # six indications below: 2,3,2,2,2,2 -> 3 (largest of the run); 5 up (1 of 4); 3 = current
+    assert accepted == [4, 4, 4, 5, 5, 5, 5, 5, 5, 5, 5, 3, 3, 3]
     off = SupervisoryAdaptiveController(n_max=8, n_init=4, supervise_order=False)
     for k in (6, 2, 7):
         off._accept_order(k)
