@@ -18,6 +18,7 @@ SCENARIOS = {
     "reversal": "scenarios.reversal",
     "forgetting": "scenarios.forgetting",
     "faults": "scenarios.faults",
+    "ablation": "scenarios.ablation",
 }
 
 

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.parameters import PRESETS
 from scenarios import cosim
 from scenarios.closed_loop import repeat_program
 import dataclasses
@@ -59,6 +60,7 @@ import dataclasses
 from scenarios.lqg import TUNE_INPUT_NOISE, FixedLQG, tune_design
 from scenarios.metrics import EVENT_NAMES, compare_runs
 from scenarios.motion import MotionProgram
+from scenarios.paper_fidelity import diagnostics, paper_record, reason_lines
 from scenarios.table2 import metric_rows, write_metric_csv
 
 __all__ = ["CONTROLLERS", "mv_start_values", "run"]
@@ -149,7 +151,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
         if (preset, ctrl) not in cache:
             spec = FixedLQG(lqg[ctrl]) if ctrl in lqg else fmu_values[ctrl]
             cache[(preset, ctrl)] = cosim.run_controlled(
-                dist, preset, prog.u_ref, prog.direction, h, spec, seed=seed, record=("u_c",),
+                dist, preset, prog.u_ref, prog.direction, h, spec, seed=seed,
+                record=paper_record(PRESETS["paper"].n_max) if ctrl == "paper" else ("u_c",),
                 label=f"baselines {preset:9s} {ctrl[:24]:24s}" if show_progress else None)
         return cache[(preset, ctrl)]
 
@@ -243,6 +246,10 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
                  + ", ".join(f"{p}: {_pct(mean_j('defaults', p))} vs "
                              f"{_pct(mean_j('reference shaping only', p))}" for p in presets)
                  + ")")
+    if "paper" in CONTROLLERS:
+        lines += [""] + reason_lines(
+            {p: diagnostics(controlled(p, "paper"), PRESETS["paper"]) for p in presets},
+            {p: mean_j("paper", p) for p in presets}, presets)
     lines += ["", "## Fixed LQG design", "",
               f"Designed for the {design.arm_preset} preset, direction +X model, with the "
               f"exact delayed ZOH model of plant_models.linear_model; kept: relative LQ weight "

@@ -13,16 +13,26 @@ Two cases, each co-simulated with the controller FMU (defaults and the
     while the controller tracks them.
 
 Recorded: ``order`` (accepted order in use), ``order_test`` (order the
-F-tests indicate), ``y_pred2`` (two-step-ahead prediction of y made at
-``t_k``, i.e. of ``y(t_{k+2})``), ``mode``, ``estimating``.  The prediction is
-plotted and scored against the measurement two samples later,
-``e(k) = y(k+2) - y_pred2(k)``, over the samples where the controller is
-estimating; as a reference, the same score of the trivial prediction
-``y(k)`` (``y(k+2) - y(k)``).
+F-tests indicate), the two two-step-ahead predictions of y made at ``t_k``,
+i.e. of ``y(t_{k+2})``: ``y_pred2_arx`` (from the ARX model in use run on the
+measured past, the paper's Fig. 6) and ``y_pred2`` (from the Kalman state,
+Fig. 7), ``mode``, ``estimating``.  Each prediction is plotted and scored
+against the measurement two samples later, ``e(k) = y(k+2) - yhat(k)``, over
+the samples where the controller is estimating (NRMSE = rms error / rms of
+y); as a reference, the same score of the trivial prediction ``y(k)``.
+
+The paper's Discussion 3 (section 3.3) says the receding window length and
+the F-test confidence shape the on-line order.  A grid of the ``paper``
+preset over ``order_window`` in :data:`DISCUSSION3_WINDOWS` and
+``order_confidence`` in :data:`DISCUSSION3_CONFIDENCES` measures it: mean
+order in use, order changes, the order while the arm is extended or
+retracted during the moves of the ``z-move`` case, the NRMSE of
+``y_pred2_arx``.
 
 Written under ``results/order-tracking/``: ``timeseries_<case>.csv``,
 ``fig5_order.png`` (order in use and order_test), ``fig6_prediction.png``
-(y_pred2 against y, time-aligned), ``summary.md``.
+(y_pred2_arx and y_pred2 against y, time-aligned), ``discussion3.csv``,
+``summary.md``.
 """
 from __future__ import annotations
 
@@ -36,11 +46,17 @@ from scenarios.closed_loop import repeat_program
 from scenarios.metrics import EVENT_NAMES, compare_runs
 from scenarios.motion import MotionProgram
 
-__all__ = ["CASES", "arm_profile", "prediction_scores", "run"]
+__all__ = ["CASES", "DISCUSSION3_WINDOWS", "DISCUSSION3_CONFIDENCES", "arm_profile",
+           "prediction_scores", "order_stats", "run"]
 
 CASES: tuple[str, ...] = ("extended", "z-move")
 PARAMETER_SETS: tuple[str, ...] = ("default", "paper")
-RECORD: tuple[str, ...] = ("order", "order_test", "y_pred2", "mode", "estimating", "u_c")
+RECORD: tuple[str, ...] = ("order", "order_test", "y_pred2", "y_pred2_arx", "mode",
+                           "estimating", "u_c")
+#: Receding window lengths N of the Discussion 3 grid (samples; the paper's 120 in the middle).
+DISCUSSION3_WINDOWS: tuple[int, ...] = (60, 120, 240)
+#: F-test confidence levels of the Discussion 3 grid (the paper's 0.99 in the middle).
+DISCUSSION3_CONFIDENCES: tuple[float, ...] = (0.95, 0.99, 0.999)
 
 
 def arm_profile(direction: np.ndarray, levels: int = 32) -> np.ndarray:
@@ -121,6 +137,38 @@ def prediction_scores(y: np.ndarray, y_pred2: np.ndarray, mask: np.ndarray) -> d
             "samples": int(len(k))}
 
 
+def order_stats(order: np.ndarray, direction: np.ndarray, arm: np.ndarray,
+                h: float) -> dict[str, float]:
+    """Order-tracking figures of one run.
+
+    Parameters
+    ----------
+    order : ndarray of int, shape (n,)
+        Accepted order in use at each sample.
+    direction : ndarray of int, shape (n,)
+        Direction of travel (0 at rest).
+    arm : ndarray, shape (n,)
+        Arm extension at each sample.
+    h : float
+        Sample period (s).
+
+    Returns
+    -------
+    dict
+        ``mean_order``, ``changes`` (number of changes of the order in use),
+        ``changes_per_s``, ``mean_order_extended`` / ``mean_order_retracted``
+        (over the moving samples with the arm above / below 0.5; NaN if none).
+    """
+    o = np.asarray(order, float)
+    d = np.asarray(direction) != 0
+    a = np.asarray(arm, float)
+    ch = int(np.count_nonzero(np.diff(o)))
+    ext, ret = d & (a > 0.5), d & (a < 0.5)
+    return {"mean_order": float(o.mean()), "changes": ch, "changes_per_s": ch / (len(o) * h),
+            "mean_order_extended": float(o[ext].mean()) if ext.any() else float("nan"),
+            "mean_order_retracted": float(o[ret].mean()) if ret.any() else float("nan")}
+
+
 def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
         short: bool = False, seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
     """Run the order-tracking scenario through the FMUs and write its results.
@@ -173,6 +221,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
                 label=f"order-tracking {case:8s} {pset:7s}" if show_progress else None)
 
     scores: dict[tuple[str, str], dict[str, float]] = {}
+    scores_arx: dict[tuple[str, str], dict[str, float]] = {}
     jimp: dict[tuple[str, str], dict] = {}
     for case, r in runs.items():
         cols = {"t_s": r["without"]["t"], "u_ref_V": prog.u_ref, "direction": prog.direction,
@@ -183,9 +232,12 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
             for name in ("y", "u"):
                 cols[f"{name}_{pset}_V"] = c[name]
             cols[f"y_pred2_{pset}_V"] = c["y_pred2"]
+            cols[f"y_pred2_arx_{pset}_V"] = c["y_pred2_arx"]
             for name in ("order", "order_test", "mode", "estimating"):
                 cols[f"{name}_{pset}"] = c[name].astype(int)
             scores[(case, pset)] = prediction_scores(c["y"], c["y_pred2"], c["estimating"] > 0.5)
+            scores_arx[(case, pset)] = prediction_scores(c["y"], c["y_pred2_arx"],
+                                                         c["estimating"] > 0.5)
             jimp[(case, pset)] = compare_runs(r["without"]["y"], c["y"], r["without"]["velocity"],
                                               c["velocity"], events, h)
         cosim.write_csv(out / f"timeseries_{case}.csv", cols)
@@ -223,18 +275,54 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
             ax = axes[i, j]
             c = runs[case][pset]
             ax.plot(t[sl], c["y"][sl], color="k", lw=0.9, label="y measured")
-            # y_pred2 made at t_k is the prediction of y(t_k + 2h): plot it there
-            ax.plot(t[sl] + 2 * h, c["y_pred2"][sl], color="C3", lw=0.9, ls="--",
-                    label="y_pred2 (plotted at t + 2h)")
-            s = scores[(case, pset)]
-            ax.set_title(f"Fig. 6/7: {case}, {pset}: NRMSE {s['nrmse']:.2f}")
+            # a prediction made at t_k is the prediction of y(t_k + 2h): plot it there
+            s, sa = scores[(case, pset)], scores_arx[(case, pset)]
+            ax.plot(t[sl] + 2 * h, c["y_pred2_arx"][sl], color="C0", lw=0.9, ls="--",
+                    label=f"y_pred2_arx, ARX (Fig. 6), NRMSE {sa['nrmse']:.2f}")
+            ax.plot(t[sl] + 2 * h, c["y_pred2"][sl], color="C3", lw=0.9, ls=":",
+                    label=f"y_pred2, Kalman (Fig. 7), NRMSE {s['nrmse']:.2f}")
+            ax.legend(fontsize=6)
+            ax.set_title(f"Figs. 6/7: {case}, {pset} (at t + 2h)")
             ax.set_ylabel("y (V)")
-    axes[0, 0].legend(fontsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(out / "fig6_prediction.png", dpi=100)
     plt.close(fig)
+
+    # Discussion 3: the paper preset over window length x confidence
+    d3_rows: list[list] = []
+    d3_cols: dict[str, list] = {k: [] for k in (
+        "case", "order_window", "order_confidence", "mean_order", "changes", "changes_per_s",
+        "mean_order_extended", "mean_order_retracted", "nrmse_arx", "J_improvement_mean")}
+    for case in (CASES[:1] if short else CASES):
+        preset = "extended" if case == "extended" else "tunable"
+        extra = {} if case == "extended" else {"arm_extension": float(arm[0])}
+        on_step = None if case == "extended" else mover
+        arm_case = arm if case == "z-move" else np.ones(len(arm))
+        for n_win in DISCUSSION3_WINDOWS:
+            for conf in DISCUSSION3_CONFIDENCES:
+                c = cosim.run_controlled(
+                    dist, preset, prog.u_ref, prog.direction, h,
+                    cosim.controller_start_values("paper", order_window=n_win,
+                                                  order_confidence=conf),
+                    seed=seed, record=RECORD, on_step=on_step, plant_parameters=extra,
+                    label=f"discussion-3 {case:8s} N {n_win:3d} conf {conf}"
+                    if show_progress else None)
+                st = order_stats(c["order"], prog.direction, arm_case, h)
+                sa = prediction_scores(c["y"], c["y_pred2_arx"], c["estimating"] > 0.5)
+                m = compare_runs(runs[case]["without"]["y"], c["y"],
+                                 runs[case]["without"]["velocity"], c["velocity"], events, h)
+                jm = float(np.mean([m[e]["J_improvement"] for e in EVENT_NAMES]))
+                vals = [case, n_win, conf, st["mean_order"], st["changes"], st["changes_per_s"],
+                        st["mean_order_extended"], st["mean_order_retracted"], sa["nrmse"], jm]
+                for k, v in zip(d3_cols, vals):
+                    d3_cols[k].append(v)
+                d3_rows.append([case, n_win, conf, f"{st['mean_order']:.2f}", st["changes"],
+                                f"{st['changes_per_s']:.2f}", f"{st['mean_order_extended']:.2f}",
+                                f"{st['mean_order_retracted']:.2f}", f"{sa['nrmse']:.3f}",
+                                f"{100 * jm:.1f}%"])
+    cosim.write_csv(out / "discussion3.csv", d3_cols)
 
     elapsed = time.perf_counter() - t_start
     lines = ["# Order tracking and two-step prediction (paper Figs. 5-7; FMUs, fmpy)", "",
@@ -254,19 +342,35 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
                           f"{100 * np.mean(c['estimating'] > 0.5):.0f}%"])
     lines += cosim.md_table(["case", "parameters", "order in use", "order changes",
                              "order_test (share of samples)", "estimating"], orows)
-    lines += ["", "## Two-step prediction y_pred2(k) of y(k+2), scored while estimating", ""]
+    lines += ["", "## Two-step predictions of y(k+2), scored while estimating", "",
+              "`y_pred2` from the Kalman state (Fig. 7), `y_pred2_arx` from the ARX model in use "
+              "on the measured past (Fig. 6).", ""]
     prow = []
     for (case, pset), s in scores.items():
+        sa = scores_arx[(case, pset)]
         prow.append([case, pset, s["samples"], f"{s['rms_signal']:.4g}", f"{s['rms_error']:.4g}",
-                     f"{s['nrmse']:.3f}", f"{s['rms_trivial']:.4g}"])
+                     f"{s['nrmse']:.3f}", f"{sa['rms_error']:.4g}", f"{sa['nrmse']:.3f}",
+                     f"{s['rms_trivial']:.4g}"])
     lines += cosim.md_table(["case", "parameters", "samples", "rms of y (V)",
-                             "rms error (V)", "NRMSE", "rms error of y(k) as prediction (V)"], prow)
+                             "y_pred2 rms error (V)", "y_pred2 NRMSE",
+                             "y_pred2_arx rms error (V)", "y_pred2_arx NRMSE",
+                             "rms error of y(k) as prediction (V)"], prow)
     lines += ["", "## J improvement per event (last cycle)", ""]
     jrow = []
     for (case, pset), m in jimp.items():
         v = [m[e]["J_improvement"] for e in EVENT_NAMES]
         jrow.append([case, pset] + [f"{100 * x:.1f}%" for x in v] + [f"{100 * np.mean(v):.1f}%"])
     lines += cosim.md_table(["case", "parameters"] + list(EVENT_NAMES) + ["mean"], jrow)
+    lines += ["", "## Discussion 3: order tracking against window length and confidence", "",
+              "The `paper` preset with `order_window` N and `order_confidence` varied, "
+              + ("case `extended` only (short run). " if short else "cases `extended` and "
+                 "`z-move`. ")
+              + "Mean order in use, order changes, the mean order while moving with the arm "
+              "extended (> 0.5) / retracted (< 0.5), NRMSE of y_pred2_arx while estimating, "
+              "mean J improvement.", ""]
+    lines += cosim.md_table(["case", "N", "confidence", "mean order", "order changes",
+                             "changes per s", "order moving, arm > 0.5", "order moving, arm < 0.5",
+                             "y_pred2_arx NRMSE", "mean J improvement"], d3_rows)
     lines += ["", f"Run time: {elapsed:.1f} s."]
     summary = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(summary)

@@ -48,10 +48,12 @@ from typing import Mapping, Sequence
 import numpy as np
 from scipy import signal
 
+from controller.parameters import PRESETS
 from scenarios import cosim
 from scenarios.closed_loop import repeat_program
 from scenarios.metrics import EVENT_NAMES, compare_runs
 from scenarios.motion import MotionProgram
+from scenarios.paper_fidelity import diagnostics, paper_record, reason_lines
 
 __all__ = ["PAPER_TABLE2", "TARGETS", "PARAMETER_SETS", "run", "event_table", "check_targets",
            "metric_rows", "METRIC_KEYS"]
@@ -295,7 +297,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
         for pset in PARAMETER_SETS:
             runs[preset][pset] = cosim.run_controlled(
                 dist, preset, prog.u_ref, prog.direction, h, cosim.controller_start_values(pset),
-                seed=seed, record=RECORD,
+                seed=seed, record=RECORD + (paper_record(PRESETS["paper"].n_max)
+                                            if pset == "paper" else ()),
                 label=f"table2 {preset:9s} {pset:7s}" if show_progress else None)
 
     # metrics: warm (last cycle) and cold (first cycle, record cut at its end)
@@ -423,6 +426,11 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     lines += ["", "For comparison, the `paper` preset against the same targets:", ""]
     for text, ok, figures in check_targets(warm["paper"]):
         lines.append(f"- {'met' if ok else 'not met'}: {text}: {figures}")
+    if "paper" in PARAMETER_SETS:
+        diag = {p: diagnostics(runs[p]["paper"], PRESETS["paper"]) for p in runs}
+        jm = {p: float(np.mean([warm["paper"][p][e]["J_improvement"] for e in EVENT_NAMES]))
+              for p in runs}
+        lines += [""] + reason_lines(diag, jm, list(runs))
     lines += [""] + ssp_lines
     lines += ["", f"Run time: {elapsed:.1f} s ({len(runs) * (1 + len(PARAMETER_SETS))} "
               f"co-simulations of {len(prog.u_ref)} samples, and the libcosim check)."]

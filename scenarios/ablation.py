@@ -1,0 +1,225 @@
+"""Scenario ``ablation``: from the paper's algorithm to the defaults, one addition at a time.
+
+The ``paper`` preset is the published algorithm after the errata
+(:data:`controller.parameters.PRESETS`); the defaults add the project's
+changes.  This scenario starts at the paper preset and adds them one at a
+time, cumulatively, in the order of :data:`STEPS`; the last step is the
+defaults exactly (checked).  Each configuration runs the Table 2 experiment
+(start and stop of a +X and a -X move, the program repeated ``cycles``
+times, the last cycle measured) at the three arm presets through the FMUs,
+and J per event (eq. 16, the 256 samples after the event) is compared with
+the uncontrolled plant: a reader sees what each addition buys.
+
+Written under ``results/ablation/``: ``ablation.csv`` (one row per step,
+arm preset and event: J without and with control, improvement,
+peak-to-peak, settling, motion delay), ``ablation.png`` (mean J improvement
+per step and arm) and ``summary.md``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from scenarios import cosim
+from scenarios.closed_loop import repeat_program
+from scenarios.metrics import EVENT_NAMES, compare_runs
+from scenarios.motion import MotionProgram
+
+__all__ = ["STEPS", "ablation_steps", "leave_one_out", "run"]
+
+#: The project's additions, in the order they are added to the paper preset:
+#: (label, what it is, parameter values it sets).  Cumulative; after the last
+#: one the parameters equal the defaults.
+STEPS: tuple[tuple[str, str, Mapping[str, Any]], ...] = (
+    ("paper", "the published algorithm after the errata", {}),
+    ("+ increment model", "ARX on du = u(t) - u(t-1) instead of u (B(1) = 0 exactly)",
+     {"increment_model": True}),
+    ("+ estimation windows", "estimate only 300 samples after each move event",
+     {"estimation_window": 300}),
+    ("+ identifiability freeze", "estimation frozen while the information matrix is "
+     "not informative", {"supervise_identifiability": True}),
+    ("+ direction memory", "a model per travel direction, restored on a reversal",
+     {"direction_memory": True}),
+    ("+ stability check", "closed-loop poles of model + law checked on every rebuild",
+     {"stability_check": True}),
+    ("+ transient end test", "transient ends on the 2-step prediction test (40-400 samples) "
+     "instead of a fixed 100", {"transient_min_samples": 40, "transient_max_samples": 400}),
+    ("+ correction limit", "abs(u_c) <= 0.5 V; 20 samples at the bound = divergence",
+     {"correction_limit": 0.5}),
+    ("+ stuck / mean-step monitors", "stuck measurement and measurement-mean step",
+     {"stuck_samples": 5, "mean_step_threshold": 0.0015}),
+    ("+ multi-move horizon", "GPC: N_p 20, 5 control moves (absolute R 0.05)",
+     {"horizon": 20, "control_horizon": 5}),
+    ("+ relative weight", "R = 3 x sum g_i^2 of the model", {"relative_weight": True,
+                                                              "control_weight": 3.0}),
+    ("+ reference ramp", "30-sample moving average of u_ref before eq. (15)",
+     {"shaping_samples": 30}),
+    ("+ forgetting 0.998", "lambda 0.99 -> 0.998", {"forgetting": 0.998}),
+    ("+ model interval 32", "model in use renewed every 32 samples while estimating",
+     {"model_interval": 32}),
+    ("+ order pinned at 12 (= defaults)", "n_max = n_init = 12, decreases after 100000 "
+     "indications", {"n_max": 12, "n_init": 12, "order_persistence_down": 100000}),
+)
+
+#: Arm presets (plant FMUs).
+ARMS: tuple[str, ...] = ("retracted", "mid", "extended")
+
+
+def ablation_steps() -> list[tuple[str, str, Any]]:
+    """The cumulative configurations of :data:`STEPS`.
+
+    Returns
+    -------
+    list of (label, description, ControllerParameters)
+        The first is ``PRESETS["paper"]``, the last equals ``PRESETS["default"]``.
+
+    Raises
+    ------
+    RuntimeError
+        If the last configuration is not the defaults (a default changed
+        without this table).
+    """
+    from controller.parameters import PRESETS
+
+    params = PRESETS["paper"]
+    out = []
+    for label, text, values in STEPS:
+        params = params.replace(**dict(values))
+        out.append((label, text, params))
+    if out[-1][2] != PRESETS["default"]:
+        diff = {k: (v, PRESETS["default"].as_dict()[k]) for k, v in out[-1][2].as_dict().items()
+                if v != PRESETS["default"].as_dict()[k]}
+        raise RuntimeError(f"the last ablation step must equal the defaults; differs in "
+                           f"(step value, default) {diff}")
+    return out
+
+
+def leave_one_out() -> list[tuple[str, Any]]:
+    """The defaults with one addition of :data:`STEPS` taken back to the paper's value.
+
+    Returns
+    -------
+    list of (label, ControllerParameters)
+        ``"defaults"`` first, then ``"- <addition>"`` for each step after the first.
+    """
+    from controller.parameters import PRESETS
+
+    paper = PRESETS["paper"].as_dict()
+    out = [("defaults", PRESETS["default"])]
+    for label, _, values in STEPS[1:]:
+        name = label.lstrip("+ ").split(" (= defaults)")[0]
+        out.append((f"- {name}", PRESETS["default"].replace(**{k: paper[k] for k in values})))
+    return out
+
+
+def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: bool = False,
+        seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
+    """Run the ablation through the FMUs and write its results.
+
+    Parameters
+    ----------
+    dist : Path
+        Folder of the built FMUs.
+    out : Path
+        Output folder.
+    short : bool
+        Short moves and rests, one cycle (for tests).
+    seed : int
+        Plant noise seed.
+    cycles : int
+        Repetitions of the motion program (the last is measured).
+    show_progress : bool
+        Progress bars on stderr.
+
+    Returns
+    -------
+    str
+        The Markdown summary.
+    """
+    plt, out, t_start = cosim.start_run(out)
+    if short:
+        cycles = 1
+    one = MotionProgram.standard(short=short)
+    prog, events = repeat_program(one, cycles)
+    h = prog.sample_period
+    steps = ablation_steps()
+    loo = leave_one_out()
+    capacity = cosim.controller_capacity(dist)
+    rows: list[dict[str, Any]] = []
+    mean_j: dict[tuple[str, str], float] = {}
+    for arm in ARMS:
+        without = cosim.run_uncontrolled(dist, arm, prog.u_ref, h, seed)
+        configs = [(lab, p) for lab, _, p in steps] + [(lab, p) for lab, p in loo[1:]]
+        for label, params in configs:
+            if params.n_max > capacity:
+                raise ValueError(f"step {label!r} needs n_max = {params.n_max}, the controller "
+                                 f"FMU of {dist} has capacity {capacity}")
+            c = cosim.run_controlled(dist, arm, prog.u_ref, prog.direction, h, params.as_dict(),
+                                     seed=seed, record=("u_c",),
+                                     label=f"ablation {arm:9s} {label[:24]:24s}"
+                                     if show_progress else None)
+            m = compare_runs(without["y"], c["y"], without["velocity"], c["velocity"], events, h)
+            for e in EVENT_NAMES:
+                rows.append({"step": label, "preset": arm, "event": e,
+                             **{k: m[e][k] for k in ("J_without", "J_with", "J_improvement",
+                                                     "p2p_improvement", "settling_improvement",
+                                                     "motion_delay")}})
+            mean_j[(label, arm)] = float(np.mean([m[e]["J_improvement"] for e in EVENT_NAMES]))
+    cosim.write_csv(out / "ablation.csv", {k: [r[k] for r in rows] for k in rows[0]})
+
+    labels = [s[0] for s in steps]
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    x = np.arange(len(labels))
+    for i, arm in enumerate(ARMS):
+        v = [100 * max(mean_j[(lab, arm)], -1.0) for lab in labels]
+        ax.bar(x + (i - 1) * 0.27, v, width=0.27, label=arm)
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel("mean J improvement (%), clipped at -100")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.legend(fontsize=8)
+    ax.set_title("From the paper's algorithm to the defaults, one addition at a time")
+    fig.tight_layout()
+    fig.savefig(out / "ablation.png", dpi=100)
+    plt.close(fig)
+
+    by = {(r["step"], r["preset"], r["event"]): r for r in rows}
+    lines = ["# Ablation: the paper's algorithm to the defaults, one addition at a time "
+             "(FMUs, fmpy)", "",
+             f"Motion program: {one.describe()}; {cycles} cycle(s), the last measured; plant "
+             f"seed {seed}. Each row adds one change to the row above (cumulative); the first "
+             "row is the `paper` preset, the last the defaults. J improvement per event "
+             "(eq. 16, 256 samples) against the uncontrolled plant.", ""]
+    for arm in ARMS:
+        lines += [f"## {arm}", ""]
+        trows = []
+        for label, text, _ in steps:
+            v = [100 * by[(label, arm, e)]["J_improvement"] for e in EVENT_NAMES]
+            trows.append([label] + [f"{x:.1f}%" for x in v] + [f"{np.mean(v):.1f}%",
+                          f"{1e3 * max(by[(label, arm, e)]['motion_delay'] for e in EVENT_NAMES):.1f}"])
+        lines += cosim.md_table(["step"] + list(EVENT_NAMES) + ["mean", "max delay (ms)"], trows)
+        lines += [""]
+    lines += ["## Leave one out: the defaults without one addition", "",
+              "Each row is the defaults with one addition taken back to the paper's value "
+              "(mean J improvement over the four events, and the worst event).", ""]
+    lrows = []
+    for label, _ in loo:
+        key = "+ order pinned at 12 (= defaults)" if label == "defaults" else label
+        cells = [label]
+        for arm in ARMS:
+            v = [100 * by[(key, arm, e)]["J_improvement"] for e in EVENT_NAMES]
+            cells += [f"{np.mean(v):.1f}%", f"{min(v):.1f}%"]
+        lrows.append(cells)
+    lines += cosim.md_table(["configuration"] + [f"{a} {w}" for a in ARMS for w in ("mean", "worst")],
+                            lrows)
+    lines += ["", "## The steps", ""]
+    lines += cosim.md_table(["step", "what it adds", "parameters"],
+                            [[lab, text, ", ".join(f"`{k}` {v}" for k, v in vals.items()) or "-"]
+                             for lab, text, vals in STEPS])
+    lines += ["", f"Run time: {time.perf_counter() - t_start:.1f} s."]
+    summary = "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(summary)
+    return summary
