@@ -126,7 +126,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
     out : Path
         Output folder.
     short : bool
-        Short moves and rests, one cycle (for tests).
+        Short moves and rests, one cycle, the mid arm only and no leave-one-out
+        table (for tests).
     seed : int
         Plant noise seed.
     cycles : int
@@ -146,11 +147,12 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
     prog, events = repeat_program(one, cycles)
     h = prog.sample_period
     steps = ablation_steps()
-    loo = leave_one_out()
+    loo = [] if short else leave_one_out()
+    arms = ("mid",) if short else ARMS
     capacity = cosim.controller_capacity(dist)
     rows: list[dict[str, Any]] = []
     mean_j: dict[tuple[str, str], float] = {}
-    for arm in ARMS:
+    for arm in arms:
         without = cosim.run_uncontrolled(dist, arm, prog.u_ref, h, seed)
         configs = [(lab, p) for lab, _, p in steps] + [(lab, p) for lab, p in loo[1:]]
         for label, params in configs:
@@ -173,7 +175,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
     labels = [s[0] for s in steps]
     fig, ax = plt.subplots(figsize=(11, 4.5))
     x = np.arange(len(labels))
-    for i, arm in enumerate(ARMS):
+    for i, arm in enumerate(arms):
         v = [100 * max(mean_j[(lab, arm)], -1.0) for lab in labels]
         ax.bar(x + (i - 1) * 0.27, v, width=0.27, label=arm)
     ax.set_xticks(x)
@@ -193,28 +195,31 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
              f"seed {seed}. Each row adds one change to the row above (cumulative); the first "
              "row is the `paper` preset, the last the defaults. J improvement per event "
              "(eq. 16, 256 samples) against the uncontrolled plant.", ""]
-    for arm in ARMS:
+    for arm in arms:
         lines += [f"## {arm}", ""]
         trows = []
         for label, text, _ in steps:
             v = [100 * by[(label, arm, e)]["J_improvement"] for e in EVENT_NAMES]
             trows.append([label] + [f"{x:.1f}%" for x in v] + [f"{np.mean(v):.1f}%",
-                          f"{1e3 * max(by[(label, arm, e)]['motion_delay'] for e in EVENT_NAMES):.1f}"])
+                          f"{1e3 * np.nanmax([by[(label, arm, e)]['motion_delay'] for e in EVENT_NAMES]):.1f}"])
         lines += cosim.md_table(["step"] + list(EVENT_NAMES) + ["mean", "max delay (ms)"], trows)
         lines += [""]
     lines += ["## Leave one out: the defaults without one addition", "",
+              "(not in a short run)", ""] if not loo else [
+              "## Leave one out: the defaults without one addition", "",
               "Each row is the defaults with one addition taken back to the paper's value "
               "(mean J improvement over the four events, and the worst event).", ""]
     lrows = []
     for label, _ in loo:
         key = "+ order pinned at 12 (= defaults)" if label == "defaults" else label
         cells = [label]
-        for arm in ARMS:
+        for arm in arms:
             v = [100 * by[(key, arm, e)]["J_improvement"] for e in EVENT_NAMES]
             cells += [f"{np.mean(v):.1f}%", f"{min(v):.1f}%"]
         lrows.append(cells)
-    lines += cosim.md_table(["configuration"] + [f"{a} {w}" for a in ARMS for w in ("mean", "worst")],
-                            lrows)
+    if lrows:
+        lines += cosim.md_table(["configuration"] + [f"{a} {w}" for a in arms
+                                                     for w in ("mean", "worst")], lrows)
     lines += ["", "## The steps", ""]
     lines += cosim.md_table(["step", "what it adds", "parameters"],
                             [[lab, text, ", ".join(f"`{k}` {v}" for k, v in vals.items()) or "-"]

@@ -266,3 +266,62 @@ def test_identifiability_threshold_changes_the_composed_controller():
     assert not np.any(r_high["estimating"]) and not np.any(r_high["identifiable"])
     assert not np.any(r_high["a"])
     assert np.any(r_low["estimating"])
+
+
+# ------------------------------------------------------------------- scenarios
+def _read_csv(path):
+    import csv
+
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return rows
+
+
+def test_ablation_steps_go_from_the_paper_preset_to_the_defaults():
+    from scenarios.ablation import STEPS, ablation_steps, leave_one_out
+
+    steps = ablation_steps()
+    assert steps[0][2] == PRESETS["paper"] and steps[-1][2] == PRESETS["default"]
+    # one addition per step: each step changes only the parameters it names
+    for (label, _, prev), (_, _, cur), (_, _, values) in zip(steps, steps[1:], STEPS[1:]):
+        changed = {k for k, v in cur.as_dict().items() if v != prev.as_dict()[k]}
+        assert changed and changed <= set(values), label
+    # leave one out: the defaults with exactly that step's parameters at the paper's values
+    for (label, p), (_, _, values) in zip(leave_one_out()[1:], STEPS[1:]):
+        diff = {k for k, v in p.as_dict().items() if v != PRESETS["default"].as_dict()[k]}
+        assert diff <= set(values) and diff, label
+
+
+def test_ablation_scenario_rows_equal_direct_runs(sac_dist, tmp_path):
+    from scenarios import ablation, cosim
+    from scenarios.metrics import EVENT_NAMES, compare_runs
+
+    out = tmp_path / "ablation"
+    summary = ablation.run(sac_dist, out, short=True, show_progress=False)
+    for name in ("ablation.csv", "ablation.png", "summary.md"):
+        assert (out / name).stat().st_size > 0, name
+    rows = _read_csv(out / "ablation.csv")
+    assert len(rows) == len(ablation.STEPS) * len(EVENT_NAMES)
+    prog = MotionProgram.standard(short=True)
+    w = cosim.run_uncontrolled(sac_dist, "mid", prog.u_ref, prog.sample_period, 0)
+    for step, preset in (("paper", "paper"), ("+ order pinned at 12 (= defaults)", "default")):
+        c = cosim.run_controlled(sac_dist, "mid", prog.u_ref, prog.direction,
+                                 prog.sample_period, cosim.controller_start_values(preset))
+        m = compare_runs(w["y"], c["y"], w["velocity"], c["velocity"], prog.events,
+                         prog.sample_period)
+        for e in EVENT_NAMES:
+            row = next(r for r in rows if r["step"] == step and r["event"] == e)
+            assert float(row["J_with"]) == m[e]["J_with"]
+            assert float(row["J_improvement"]) == m[e]["J_improvement"]
+    assert "| paper |" in summary
+
+
+def test_kalman_two_step_equals_the_arx_forecast_in_this_filter_design():
+    """With the ARX equation error on the first state and no measurement noise (R = 0),
+    the Kalman update sets x_1 = y and leaves the other states at their model prediction,
+    whatever P (also right after a covariance reset): the state is the ARX predictor's,
+    so y_pred2 (Fig. 7) equals y_pred2_arx (Fig. 6) to rounding."""
+    r, _, _ = _run(PRESETS["paper"])
+    scale = np.max(np.abs(r["y"]))
+    np.testing.assert_allclose(r["y_pred2"], r["y_pred2_arx"], rtol=0, atol=1e-12 * scale)
+    assert np.any(r["abrupt_change"])                      # resets happened in this run

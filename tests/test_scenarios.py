@@ -170,6 +170,9 @@ def test_order_tracking(sac_dist, tmp_path):
             row = next(l for l in summary.splitlines() if l.startswith(f"| {case} | {pset} | "
                                                                       f"{s['samples']} |"))
             assert f"| {s['nrmse']:.3f} |" in row
+            # the Fig. 6 forecast from the ARX model in use, scored the same way
+            sa = prediction_scores(y, ts[f"y_pred2_arx_{pset}_V"], mask)
+            assert f"| {sa['nrmse']:.3f} |" in row and sa["samples"] == s["samples"]
             # y_pred2(k) predicts y(k+2): where the prediction is informative (well
             # ahead of the trivial prediction y(k)), the lag of best agreement is 2
             if s["rms_error"] < 0.5 * s["rms_trivial"]:
@@ -181,6 +184,13 @@ def test_order_tracking(sac_dist, tmp_path):
             # order in use within the candidate set, order_test too
             assert ts[f"order_{pset}"].min() >= 1 and ts[f"order_test_{pset}"].min() >= 1
     assert aligned >= 1
+    # Discussion 3: the paper preset over order_window x order_confidence
+    from scenarios.order_tracking import DISCUSSION3_CONFIDENCES, DISCUSSION3_WINDOWS
+    d3 = _read_csv(out / "discussion3.csv")
+    grid = sorted(zip(d3["order_window"].astype(int), d3["order_confidence"]))
+    assert grid == sorted((n, c) for n in DISCUSSION3_WINDOWS for c in DISCUSSION3_CONFIDENCES)
+    assert np.all((d3["mean_order"] >= 1) & (d3["mean_order"] <= 8))
+    assert "## Discussion 3" in summary
 
 
 def test_reversal(sac_dist, tmp_path):
