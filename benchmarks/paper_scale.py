@@ -50,8 +50,9 @@ def weight_ratio(pp: PlantParameters, prog: MotionProgram) -> np.ndarray:
     ratios = []
     for k in range(len(prog.u_ref)):
         o = sac.step(out.y, float(prog.u_ref[k]), int(prog.direction[k]))
-        if o["mode"] == 1 and sac._law is not None:
-            ratios.append(params.control_weight / float(np.sum(sac._law.g ** 2)))
+        law = sac.model.law
+        if o["mode"] == 1 and law is not None:
+            ratios.append(params.control_weight / float(np.sum(law.g ** 2)))
         out = plant.step(u_prev, H)     # one sample of computation delay
         u_prev = o["u"]
     return np.array(ratios)
