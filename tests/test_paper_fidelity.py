@@ -208,7 +208,7 @@ def test_a_reversal_resets_the_kalman_covariance_once_to_kalman_reset(preset):
 
         def reset(p_s):
             orig(p_s)
-            calls.append((sac._t, p_s, kf.P.copy()))
+            calls.append((sac.history.t, p_s, kf.P.copy()))
         kf.reset_covariance = reset
 
     r, prog, dirs = _run(params, spy=spy)
