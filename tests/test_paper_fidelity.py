@@ -45,6 +45,16 @@ def _run(params, arm: str = "extended", seed: int = 0, cycles: int = 1, spy=None
     return {k: np.array(v) for k, v in rec.items()}, prog, dirs
 
 
+_CACHE: dict[str, tuple] = {}
+
+
+def _preset_run(name: str):
+    """``_run`` of a named preset at full extension, computed once per test session."""
+    if name not in _CACHE:
+        _CACHE[name] = _run(PRESETS[name])
+    return _CACHE[name]
+
+
 # ------------------------------------------------------------------ the preset
 def test_paper_preset_is_the_published_algorithm_with_nothing_added():
     p = PRESETS["paper"]
@@ -70,14 +80,14 @@ def test_paper_preset_is_the_published_algorithm_with_nothing_added():
 
 
 def test_paper_preset_estimates_every_sample_and_the_order_moves():
-    r, _, _ = _run(PRESETS["paper"])
+    r, _, _ = _preset_run("paper")
     assert np.all(r["estimating"])
     assert np.count_nonzero(np.diff(r["order"])) > 0      # on-line order determination on
     assert not np.any(r["u_c"][r["mode"] == 0])            # transient: u = u_s
 
 
 def test_paper_preset_transient_lasts_exactly_n1_plus_n2_samples():
-    r, _, _ = _run(PRESETS["paper"])
+    r, _, _ = _preset_run("paper")
     mode = r["mode"].astype(int)
     starts = np.nonzero(r["abrupt_change"])[0]
     assert len(starts) >= 1
@@ -119,7 +129,7 @@ def test_arx_forecaster_without_model_and_bad_input():
 def test_y_pred2_arx_is_the_model_in_use_run_on_the_measured_past(preset):
     """Recomputed from the recorded outputs: y - noise_mean, u, and the model (a, b)."""
     params = PRESETS[preset]
-    r, _, _ = _run(params)
+    r, _, _ = _preset_run(preset)
     yc = r["y"] - r["noise_mean"]
     u = r["u"]
     checked = 0
@@ -184,7 +194,7 @@ def _reference_rule(order_test: np.ndarray, n_init: int, nf_up: int, nf_down: in
 
 def test_order_in_use_follows_the_greater_than_nf_rule_in_the_composed_controller():
     p = PRESETS["paper"]
-    r, _, _ = _run(p)
+    r, _, _ = _preset_run("paper")
     acc = _reference_rule(r["order_test"], p.n_init, p.order_persistence, p.order_persistence_down)
     # the order accepted after sample t's update is the model in use at t + 1
     assert np.array_equal(r["order"][1:], np.array(acc[:-1]))
@@ -321,7 +331,7 @@ def test_kalman_two_step_equals_the_arx_forecast_in_this_filter_design():
     the Kalman update sets x_1 = y and leaves the other states at their model prediction,
     whatever P (also right after a covariance reset): the state is the ARX predictor's,
     so y_pred2 (Fig. 7) equals y_pred2_arx (Fig. 6) to rounding."""
-    r, _, _ = _run(PRESETS["paper"])
+    r, _, _ = _preset_run("paper")
     scale = np.max(np.abs(r["y"]))
     np.testing.assert_allclose(r["y_pred2"], r["y_pred2_arx"], rtol=0, atol=1e-12 * scale)
     assert np.any(r["abrupt_change"])                      # resets happened in this run
