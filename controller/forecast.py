@@ -20,6 +20,7 @@ only on the model in use and the last ``n`` outputs and inputs.
 """
 from __future__ import annotations
 
+from operator import mul
 from typing import Sequence
 
 import numpy as np
@@ -70,24 +71,50 @@ class ArxForecaster:
     The model is set with :meth:`set_model` whenever the model in use
     changes; :meth:`forecast` is called once per sample.  Its only state is
     the model, a deterministic function of the controller's model in use.
+
+    The two recursions are linear in the data, so :meth:`set_model` folds them
+    into one set of weights (``yhat(t+1)`` substituted into ``yhat(t+2)``)::
+
+        yhat(t+2) = sum_{j=0..n-1} c_j y(t-j) + sum_{j=0..n-1} d_j u(t-j)
+        c_j = a_1 a_{j+1} - a_{j+2}          (a_{n+1} = 0)
+        d_j = -a_1 b_j + b_{j+1} + [j = 0] b_0   (b_n = 0)
+
+    and a forecast is two dot products.
     """
 
     def __init__(self) -> None:
-        self._a: list[float] = []
-        self._b: list[float] = []
+        self._n = 0
+        self._cy: list[float] = []   # c_{n-1} .. c_0, aligned with y(t-n+1) .. y(t)
+        self._du: list[float] = []   # d_{n-1} .. d_1, aligned with u(t-n+1) .. u(t-1)
+        self._d0 = 0.0
 
     @property
     def order(self) -> int:
         """Order ``n`` of the model (0 = no model yet)."""
-        return len(self._a)
+        return self._n
 
     def set_model(self, a: Sequence[float], b: Sequence[float]) -> None:
         """Use ARX ``(a, b)``, shapes (n,) and (n,) (``b`` is ``b_0..b_{n-1}``)."""
         a_l = [float(v) for v in np.asarray(a, dtype=float).ravel()]
         b_l = [float(v) for v in np.asarray(b, dtype=float).ravel()]
-        if len(a_l) != len(b_l):
-            raise ValueError(f"a and b must have the same length, got {len(a_l)} and {len(b_l)}")
-        self._a, self._b = a_l, b_l
+        n = len(a_l)
+        if len(b_l) != n:
+            raise ValueError(f"a and b must have the same length, got {n} and {len(b_l)}")
+        if n == 0:
+            self._n, self._cy, self._du, self._d0 = 0, [], [], 0.0
+            return
+        a1 = a_l[0]
+        ax = a_l + [0.0]
+        bx = b_l + [0.0]
+        # (1) twice, yhat(t+1) substituted: c_j = a_1 a_{j+1} - a_{j+2}
+        c = [a1 * ax[j] - ax[j + 1] for j in range(n)]
+        # d_j = -a_1 b_j + b_{j+1} (+ b_0 at j = 0: u(t+1) = u(t))
+        d = [-a1 * bx[j] + bx[j + 1] for j in range(n)]
+        d[0] += b_l[0]
+        self._n = n
+        self._cy = c[::-1]
+        self._du = d[:0:-1]
+        self._d0 = d[0]
 
     def forecast(self, y_hist: Sequence[float], u_past: Sequence[float], u_now: float) -> float:
         """``yhat(t+2|t)`` (V); 0 without a model.
@@ -101,20 +128,10 @@ class ArxForecaster:
         u_now : float
             ``u(t)`` (V), held at ``t + 1``.
         """
-        a, b = self._a, self._b
-        n = len(a)
+        n = self._n
         if n == 0:
             return 0.0
-        ny, nu = len(y_hist), len(u_past)
-        # (1) one step: yhat(t+1) = -sum_{i=1..n} a_i y(t+1-i) + sum_{i=0..n-1} b_i u(t-i)
-        y1 = b[0] * u_now - a[0] * y_hist[ny - 1]
-        for i in range(1, n):
-            y1 += b[i] * u_past[nu - i] - a[i] * y_hist[ny - 1 - i]
-        # (1) two steps with u(t+1) = u(t):
-        # yhat(t+2) = -a_1 yhat(t+1) - sum_{i=2..n} a_i y(t+2-i) + sum_{i=0..n-1} b_i u(t+1-i)
-        y2 = b[0] * u_now - a[0] * y1
+        y2 = self._d0 * u_now + sum(map(mul, self._cy, y_hist[len(y_hist) - n:]))
         if n > 1:
-            y2 += b[1] * u_now - a[1] * y_hist[ny - 1]
-        for i in range(2, n):
-            y2 += b[i] * u_past[nu + 1 - i] - a[i] * y_hist[ny - i]
+            y2 += sum(map(mul, self._du, u_past[len(u_past) - n + 1:]))
         return y2
