@@ -220,10 +220,11 @@ class SupervisoryAdaptiveController:
         if since == 0 and self.mean_step.enabled:
             est.mark_event()
         in_window, estimate = self.identifiability.update(est.ident, model.order, since, stuck)
-        est.gate(estimate)
+        if estimate != est.estimating:
+            est.gate(estimate)
 
         # 4b. residual of the highest order (a priori) and the change tests (12)-(14)
-        res = float(est.ident.residual)
+        res = est.ident.residual
         if self.change.update(res, est.estimating) and tr.mode == 1:
             abrupt = True
         if jump:
@@ -260,12 +261,11 @@ class SupervisoryAdaptiveController:
             u_c = tr.limit(law.control(kf.x, u_s))
         u = min(max(u_s + u_c, p.u_min), p.u_max)
         u_c = u - u_s
-        tr.check_divergence()
 
-        # 7. two-step prediction yhat(t+2|t) with u(t+1) = u(t); transient end test
+        # 7. two-step prediction yhat(t+2|t) with u(t+1) = u(t); divergence and the
+        #    transient end test
         y2 = kf.two_step(u)
-        tr.observe(yc, y2)
-        tr.update(stuck, model)
+        tr.update(stuck, model, yc, y2)
 
         # 8. estimation with the applied input (du with increment_model), order rule
         w = u - hist.u_prev if p.increment_model else u
@@ -281,10 +281,9 @@ class SupervisoryAdaptiveController:
             "a": model.a, "b": model.b, "loss": sel.window_losses,
             "residual": res, "y_pred2": y2 + noise_mean, "noise_mean": noise_mean,
             "identifiable": bool(self.identifiability.identifiable),
-            "estimating": bool(est.estimating), "abrupt_change": bool(abrupt),
-            "variance_ratio": float(change.variance.statistic),
-            "cusum_high": float(change.cusum.high), "cusum_low": float(change.cusum.low),
-            "mode": int(tr.mode),
+            "estimating": est.estimating, "abrupt_change": abrupt,
+            "variance_ratio": change.variance.statistic,
+            "cusum_high": change.cusum.high, "cusum_low": change.cusum.low, "mode": tr.mode,
         }
 
     # ------------------------------------------------------------- accessors

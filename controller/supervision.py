@@ -464,25 +464,20 @@ class TransientSupervisor(Part):
         self.sat_run = 0
         return u_c
 
-    def check_divergence(self) -> None:
-        """Divergence (the correction at its bound for ``correction_run`` samples):
-        back to the transient mode."""
-        if self.sat_run >= self._p.correction_run and self.supervise:
+    def update(self, stuck: bool, model: ModelInUse, yc: float, y2: float) -> None:
+        """Divergence, the energies of the end test with ``y_c(t)`` and the new
+        ``yhat(t+2|t)`` (V), the end test; a model in control becomes validated."""
+        p = self._p
+        if self.sat_run >= p.correction_run and self.supervise:
+            # divergence: the correction held at its bound; back to the transient mode
             self.sat_run = 0
             self.enter()
-
-    def observe(self, yc: float, y2: float) -> None:
-        """``y_c(t)`` and the new ``yhat(t+2|t)`` (V): energies of the end test."""
         e2 = yc - self.pred[0]           # y(t) - yhat(t|t-2)
         self.pred[0] = self.pred[1]
         self.pred[1] = y2
         g = 1.0 / TEST_MEMORY
         self.e2 += g * (e2 * e2 - self.e2)
         self.ey += g * (yc * yc - self.ey)
-
-    def update(self, stuck: bool, model: ModelInUse) -> None:
-        """End test of the transient mode; a model in control becomes validated."""
-        p = self._p
         if stuck:
             self.mode = 0
         elif self.mode == 0:
