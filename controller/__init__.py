@@ -1,6 +1,6 @@
 """Supervisory adaptive vibration controller for a CMM (plain Python, no FMI).
 
-Public API (see ``CONTRACT.md``)::
+Public API::
 
     from controller import DDSIdentifier, SupervisoryAdaptiveController
     from controller import ControllerParameters, PRESETS

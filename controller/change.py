@@ -16,10 +16,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 from scipy.optimize import brentq
 
-from .identification import check_finite
+from .validation import check_finite, check_int, check_real
 
 __all__ = [
     "VarianceChangeDetector",
@@ -30,12 +29,6 @@ __all__ = [
     "cusum_threshold",
     "CUSUM_H_DEFAULT",
 ]
-
-
-def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 # ---------------------------------------------------------------------------
@@ -81,17 +74,13 @@ class VarianceChangeDetector:
 
     def __init__(self, n1: int = 50, n2: int = 50, f_alpha: float = 2.73, var_floor: float = 1e-20,
                  recompute_every: int | None = None) -> None:
-        self.n1 = _positive_int("n1", n1)
-        self.n2 = _positive_int("n2", n2)
-        self.f_alpha = check_finite("f_alpha", f_alpha)
-        if self.f_alpha <= 0.0:
-            raise ValueError(f"f_alpha must be > 0, got {f_alpha}")
-        self.var_floor = check_finite("var_floor", var_floor)
-        if self.var_floor <= 0.0:
-            raise ValueError(f"var_floor must be > 0, got {var_floor}")
+        self.n1 = check_int("n1", n1, 1)
+        self.n2 = check_int("n2", n2, 1)
+        self.f_alpha = check_real("f_alpha", f_alpha, 0.0, lo_inclusive=False)
+        self.var_floor = check_real("var_floor", var_floor, 0.0, lo_inclusive=False)
         self._len = self.n1 + self.n2 + 2
         self.recompute_every = (self._len if recompute_every is None
-                                else _positive_int("recompute_every", recompute_every))
+                                else check_int("recompute_every", recompute_every, 1))
         self.reset()
 
     def reset(self) -> None:
@@ -271,12 +260,8 @@ class Cusum:
     """
 
     def __init__(self, delta: float = 0.1, h: float = CUSUM_H_DEFAULT, scale: float = 1.0) -> None:
-        self.delta = check_finite("delta", delta)
-        if self.delta <= 0.0:
-            raise ValueError(f"delta must be > 0, got {delta}")
-        self.h = check_finite("h", h)
-        if self.h <= 0.0:
-            raise ValueError(f"h must be > 0, got {h}")
+        self.delta = check_real("delta", delta, 0.0, lo_inclusive=False)
+        self.h = check_real("h", h, 0.0, lo_inclusive=False)
         self.b = self.delta / 2.0
         self.scale = 1.0
         self.set_scale(scale)
@@ -402,9 +387,7 @@ class ReferenceSmoother:
     """
 
     def __init__(self, a_s: float = 0.95, u0: float = 0.0) -> None:
-        self.a_s = check_finite("a_s", a_s)
-        if not 0.0 < self.a_s <= 1.0:
-            raise ValueError(f"a_s must be in (0, 1], got {a_s}")
+        self.a_s = check_real("a_s", a_s, 0.0, 1.0, lo_inclusive=False)
         self.u_s = check_finite("u0", u0)
 
     def reset(self, u0: float = 0.0) -> None:

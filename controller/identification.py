@@ -56,7 +56,7 @@ Both are the exponentially weighted batch least-squares solution; only the
 evaluation differs (one LAPACK ``dpotrf`` per sample, O(n^3/3) flops but a
 handful of Python calls, instead of O(n^2) scalar Python loops).
 
-Misprints of Table 1 (see ``/work/shared/paper-notes.md``), for anyone
+Misprints of Table 1 (checked against weighted batch least squares), for anyone
 comparing with a literal Bierman implementation: step 2 ``U(0) = 0`` must be
 ``U(0) = I, D(0) = rho I`` (here ``S0 = I / rho``, rho = ``info_init``); step 6
 must use the *old* ``U_ij(t-1)`` in ``s_i += U_ij s_j``; step 4's ``eps_j`` is
@@ -107,6 +107,8 @@ from numpy.typing import NDArray
 from scipy.linalg import blas as _blas
 from scipy.linalg import lapack as _lapack
 
+from controller.validation import check_finite, check_int, check_real, is_integer
+
 __all__ = ["DDSParameters", "DDSIdentifier", "check_finite", "read_only"]
 
 _dpotrf = _lapack.dpotrf
@@ -123,29 +125,6 @@ def read_only(a: NDArray[np.float64]) -> NDArray[np.float64]:
 def _readonly_view(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """A read-only view of ``a`` (the caller cannot write into the identifier)."""
     return read_only(a.view())
-
-
-def check_finite(name: str, value: Any) -> float:
-    """Return ``value`` as a float, or raise ValueError naming it if not finite.
-
-    Parameters
-    ----------
-    name : str
-        Name used in the error message (e.g. ``"y"``).
-    value : float-like
-        The value to check.
-
-    Returns
-    -------
-    float
-    """
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a finite real number, got {value!r}") from exc
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be a finite real number, got {x!r}")
-    return x
 
 
 @dataclass(frozen=True)
@@ -168,19 +147,11 @@ class DDSParameters:
     info_init: float = 1e6
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_max, bool) or not isinstance(self.n_max, (int, np.integer)):
-            raise TypeError(f"n_max must be an integer >= 1, got {self.n_max!r}")
-        if self.n_max < 1:
-            raise ValueError(f"n_max must be an integer >= 1, got {self.n_max}")
-        object.__setattr__(self, "n_max", int(self.n_max))
-        lam = float(self.forgetting)
-        if not (math.isfinite(lam) and 0.0 < lam <= 1.0):
-            raise ValueError(f"forgetting must be in (0, 1], got {self.forgetting!r}")
-        object.__setattr__(self, "forgetting", lam)
-        rho = float(self.info_init)
-        if not (math.isfinite(rho) and rho > 0.0):
-            raise ValueError(f"info_init must be a finite number > 0, got {self.info_init!r}")
-        object.__setattr__(self, "info_init", rho)
+        object.__setattr__(self, "n_max", check_int("n_max", self.n_max, 1))
+        object.__setattr__(self, "forgetting", check_real("forgetting", self.forgetting, 0.0, 1.0,
+                                                          lo_inclusive=False))
+        object.__setattr__(self, "info_init", check_real("info_init", self.info_init, 0.0,
+                                                         lo_inclusive=False))
 
 
 class DDSIdentifier:
@@ -337,7 +308,7 @@ class DDSIdentifier:
         return self._t
 
     def _check_order(self, k: Any) -> int:
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= self._n:
+        if not (is_integer(k) and 1 <= k <= self._n):
             raise ValueError(f"order k must be an integer in 1..{self._n}, got {k!r}")
         return int(k)
 

@@ -98,7 +98,6 @@ class ModelInUse(Part):
         else:
             a_u, b_u = a, b
         A, B, C = arx_to_observer_ss(a_u, b_u)
-        n = A.shape[0]
         # s2 = (1 - lambda) J_k: the equation-error variance of the estimate
         s2 = max((1.0 - self._lam) * self._estimator.ident.loss(order), 1e-12)
         self.kf.set_model(A, B, C, noise_var=s2)

@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from .identification import check_finite
+from .validation import check_finite, check_int, check_real
 
 __all__ = [
     "CumulativeMean",
@@ -130,10 +130,9 @@ class ExponentialMeanParameters:
     forgetting: float = 0.999
 
     def __post_init__(self) -> None:
-        a = float(self.forgetting)
-        if not (math.isfinite(a) and 0.0 < a < 1.0):
-            raise ValueError(f"forgetting must be in (0, 1), got {self.forgetting!r}")
-        object.__setattr__(self, "forgetting", a)
+        object.__setattr__(self, "forgetting", check_real("forgetting", self.forgetting, 0.0, 1.0,
+                                                          lo_inclusive=False,
+                                                          hi_inclusive=False))
 
 
 class ExponentialMean(CumulativeMean):
@@ -195,23 +194,13 @@ class IdentifiabilityParameters:
     resume_after: int = 10
 
     def __post_init__(self) -> None:
-        rho = float(self.info_init)
-        if not (math.isfinite(rho) and rho > 0.0):
-            raise ValueError(f"info_init must be a finite number > 0, got {self.info_init!r}")
-        object.__setattr__(self, "info_init", rho)
-        e = float(self.min_excitation)
-        if not (math.isfinite(e) and e >= 1.0):
-            raise ValueError(f"min_excitation must be a finite number >= 1, got {self.min_excitation!r}")
-        object.__setattr__(self, "min_excitation", e)
-        r = float(self.rcond_min)
-        if not (math.isfinite(r) and 0.0 <= r < 1.0):
-            raise ValueError(f"rcond_min must be in [0, 1), got {self.rcond_min!r}")
-        object.__setattr__(self, "rcond_min", r)
-        if isinstance(self.resume_after, bool) or not isinstance(self.resume_after, (int, np.integer)):
-            raise TypeError(f"resume_after must be an integer >= 1, got {self.resume_after!r}")
-        if self.resume_after < 1:
-            raise ValueError(f"resume_after must be an integer >= 1, got {self.resume_after}")
-        object.__setattr__(self, "resume_after", int(self.resume_after))
+        object.__setattr__(self, "info_init", check_real("info_init", self.info_init, 0.0,
+                                                         lo_inclusive=False))
+        object.__setattr__(self, "min_excitation",
+                           check_real("min_excitation", self.min_excitation, 1.0))
+        object.__setattr__(self, "rcond_min", check_real("rcond_min", self.rcond_min, 0.0, 1.0,
+                                                         hi_inclusive=False))
+        object.__setattr__(self, "resume_after", check_int("resume_after", self.resume_after, 1))
 
 
 class IdentifiabilityMonitor:

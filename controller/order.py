@@ -8,7 +8,8 @@ of order k).  This module keeps their receding-window sums (step 8)::
     R_k(t, N) = sum_{s = t-N+1..t} d_k(s)      (N = order_window)
 
 and tests whether a higher order j > i reduces the residual sum of squares
-significantly (step 9 as corrected in ``/work/shared/paper-notes.md``)::
+significantly (the paper, Table 1 step 9, with its misprint corrected: as printed
+the statistic is never positive)::
 
     F_ij = [(R_i - R_j) / (2 (j - i))] / [R_j / (m - 2 j)]  ~  F(2(j-i), m - 2j)
 
@@ -46,12 +47,9 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from .identification import read_only
+from .validation import check_int, check_real, is_integer
 
 __all__ = ["OrderParameters", "OrderSelector"]
-
-
-def _is_int(x: Any) -> bool:
-    return not isinstance(x, bool) and isinstance(x, (int, np.integer))
 
 
 @dataclass(frozen=True)
@@ -83,31 +81,18 @@ class OrderParameters:
     min_samples: int | None = None
 
     def __post_init__(self) -> None:
-        for name in ("n_max", "n_init", "order_window", "order_persistence"):
-            v = getattr(self, name)
-            if not _is_int(v):
-                raise TypeError(f"{name} must be an integer, got {v!r}")
-            object.__setattr__(self, name, int(v))
-        if self.n_max < 1:
-            raise ValueError(f"n_max must be >= 1, got {self.n_max}")
-        if not 1 <= self.n_init <= self.n_max:
-            raise ValueError(f"n_init must be in 1..n_max={self.n_max}, got {self.n_init}")
-        if self.order_window < 1:
-            raise ValueError(f"order_window must be >= 1, got {self.order_window}")
-        if self.order_persistence < 1:
-            raise ValueError(f"order_persistence must be >= 1, got {self.order_persistence}")
-        c = float(self.order_confidence)
-        if not (math.isfinite(c) and 0.0 < c < 1.0):
-            raise ValueError(f"order_confidence must be in (0, 1), got {self.order_confidence!r}")
-        object.__setattr__(self, "order_confidence", c)
+        n_max = check_int("n_max", self.n_max, 1)
+        object.__setattr__(self, "n_max", n_max)
+        object.__setattr__(self, "n_init", check_int("n_init", self.n_init, 1, n_max))
+        object.__setattr__(self, "order_window", check_int("order_window", self.order_window, 1))
+        object.__setattr__(self, "order_persistence",
+                           check_int("order_persistence", self.order_persistence, 1))
+        object.__setattr__(self, "order_confidence",
+                           check_real("order_confidence", self.order_confidence, 0.0, 1.0,
+                                      lo_inclusive=False, hi_inclusive=False))
         if self.min_samples is not None:
-            if not _is_int(self.min_samples):
-                raise TypeError(f"min_samples must be an integer or None, got {self.min_samples!r}")
-            if not 1 <= self.min_samples <= self.order_window:
-                raise ValueError(
-                    f"min_samples must be in 1..order_window={self.order_window}, got {self.min_samples}"
-                )
-            object.__setattr__(self, "min_samples", int(self.min_samples))
+            object.__setattr__(self, "min_samples",
+                               check_int("min_samples", self.min_samples, 1, self.order_window))
 
 
 class OrderSelector:
@@ -168,7 +153,7 @@ class OrderSelector:
         float
             ``[(R_i - R_j) / (2(j-i))] / [R_j / (m - 2j)]``; nan if ``m - 2j < 1``.
         """
-        if not (_is_int(i) and _is_int(j) and 1 <= i < j <= self._n):
+        if not (is_integer(i) and is_integer(j) and 1 <= i < j <= self._n):
             raise ValueError(f"orders must satisfy 1 <= i < j <= {self._n}, got i={i!r}, j={j!r}")
         return self._f(i, j)
 
@@ -324,7 +309,7 @@ class OrderSelector:
 
     def quantile(self, i: int, j: int) -> float:
         """Cached ``f.ppf(confidence, 2(j-i), m-2j)`` for the current m (nan if untestable)."""
-        if not (_is_int(i) and _is_int(j) and 1 <= i < j <= self._n and j - i <= 2):
+        if not (is_integer(i) and is_integer(j) and 1 <= i < j <= self._n and j - i <= 2):
             raise ValueError(f"need 1 <= i < j <= {self._n} and j - i <= 2, got i={i!r}, j={j!r}")
         return float(self._q[j - i - 1, self._m, j])
 

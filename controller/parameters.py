@@ -3,190 +3,27 @@
 One table, :data:`PARAMETER_SPECS`, is the single source of truth for every
 parameter: name, Python type, default, allowed range, unit and a one-line
 description.  The frozen dataclass :class:`ControllerParameters` is built on
-it and validates every value (and the cross-checks between values) at
-construction.  The FMU adapter reads :data:`PARAMETER_SPECS` to declare the
-FMI parameters (``fmi_type`` gives the FMI 2.0 type name).
+it and validates every value (:mod:`controller.validation`) and the
+cross-checks between values at construction.  The FMU adapter reads
+:data:`PARAMETER_SPECS` to declare the FMI parameters (``fmi_type`` gives the
+FMI 2.0 type name).
 
-The contract's parameter names (``../shared/CONTRACT.md``) are fixed; the
-ones after them are the project's additions (control law, estimation window,
-transient-end test, ...).
+The first names are the controller's fixed interface names (those of the
+paper's section 3.3 and the supervision switches); the ones after them are
+the project's additions (control law, estimation window, transient-end test,
+monitors).
 
 Presets
 -------
 ``PRESETS["default"]``
-    The project's best documented set, chosen on the Python closed loop of
-    ``scenarios/closed_loop.py`` on the *corrected* plant (commit 384b152:
-    first arm bending participation 1.167; arm ringing is ~94% of J at full
-    extension), 3 arm presets, seeds 0-3, cold (1 cycle) and warm (2 cycles)
-    starts; figures from ``benchmarks/experiments_table2.py`` and the
-    controller issue's closing note.  Minima below are over all 4 events x 4
-    seeds x {cold, warm} (32 runs per preset).
-
-    * ``n_max = n_init = 12``, ``order_persistence = 3`` (the paper's N_f,
-      for increases) and ``order_persistence_down = 100000`` (decreases
-      practically never): the F-tests run and are reported (``order_test``),
-      but the accepted order stays at 12.  Evidence on the corrected plant
-      (defaults otherwise, seeds 0-1): symmetric N_f = 3 diverges at mid
-      (J -2119%) and extended (-20%, motion wrecked, delay 1455 ms): on the
-      closed-loop data of the estimation windows the F-test indicates order
-      1-2 for 50-60% of the samples (orders 1-12 used in turn); the
-      stability check of model + law (run on every model change) rejects
-      some of them (mid, seed 0: mode 0 for 13.6% of the run against 5.8%
-      with the order held) but passes others whose loop is nominally stable
-      and unstable on the plant (correction at its 0.5 V limit 6.5% of the
-      time, never with the order held);
-      ``order_persistence_down = 50``: extended diverges (worst J -30%);
-      starting at ``n_init = 2`` and letting the F-test raise the order:
-      extended diverges (-525%); ``n_init = 6``: extended p2p 53%, settling
-      worse than without control; a fixed order 8 (``n_max = n_init = 8``):
-      seeds 0-3 cold/warm: extended diverges (worst event J -430%, motion
-      delay 1455 ms), mid worst p2p 50%; at order 8 the loop stays stable
-      only with the weight raised to 6-12, and then the feedback adds
-      nothing to the shaping (extended p2p 74.6-74.8%, below the target, as
-      with shaping alone); fixed 10: one extended run with
-      settling -15% and p2p 71%; fixed 12: every run within the targets at
-      mid and extended.  The build capacity of the
-      controller FMU therefore follows this n_max (12), not the contract's 8.
-      Control only (no shaping), n_max 8 vs 12 at weight 3: mid 71.1 vs
-      74.3%, extended 77.0 vs 86.8% mean J; lower weights at n_max 8 diverge.
-    * ``forgetting = 0.998``, ``estimation_window = 300``: estimation only for
-      0.75 s after each move event (closed-loop data between moves carry no
-      information).  With L = 30 (seeds 0-3, cold/warm): lambda 0.995 gives
-      extended p2p 74.8% (below the target), 0.999 the same as 0.998; window
-      200 diverges on one extended run (worst J -145%), 450 lowers the worst
-      extended settling to 85.8%.
-    * ``horizon = 20``, ``control_horizon = 5``, ``relative_weight``,
-      ``control_weight = 3``: GPC with a weight relative to the model's gain.
-      With shaping on, weights 0.3 and 1 diverge at full extension (seeds
-      0-1, L = 24-40: worst J down to -374%); at L = 30, seeds 0-3 cold/warm,
-      weight 2 leaves one extended run at p2p 60% and settling -15%, 3-5 are
-      equal (4: p2p 75.3%, 5: 75.2%); 3 is kept (the previous study's value,
-      the most feedback that never diverged).  Np 15/25, Nu 3/8,
-      model_interval 4, kalman_reset 10, transient_min_samples 20: within
-      0.5 points of every figure.
-    * ``model_interval = 32``: while estimating, the law and the Kalman model
-      are rebuilt every 32 samples (80 ms; at once on a move event or an
-      order change).  The estimate converges within the window, so the
-      rebuild rate hardly matters (seeds 0-3 cold/warm, worst run: 8, 16 and
-      32 within 0.4 points of every Table 2 figure: extended mean J 95.0%,
-      p2p 75.5 / 75.4 / 75.4%, settling 90.8 / 90.4 / 90.8%; mid settling
-      80.8 / 81.2 / 81.2%), while a rebuild costs ~100 us: 8 -> 32 takes the
-      controller's mean step at n_max 8 from 41.0 to 32.4 us.  Faults over
-      seeds 0-11 (``benchmarks/faults_seeds.py``): worst abs(J/J_ref - 1)
-      after 2 s at 8 / 16 / 32: stuck 11.3 / 11.4 / 4.3%, saturation 10.1 /
-      35.1 / 3.7%, arm switch 20.0 / 16.5 / 18.1%, bias step 19.6 / 15.3 /
-      21.8% (each configuration misses the two-sided band once, always with
-      J *below* the reference; for 16 and 32 at an event where the
-      fault-free run itself has an outlier, J 1.64 / 1.33 times its median
-      over the other cycles).  Off-nominal plants (arm modes x0.85 / x1.15,
-      mid and extended, seeds 0-3 cold/warm, worst run), 8 vs 32: mean J
-      91.3 / 91.2, 94.5 / 94.7, 86.5 / 86.5, 94.3 / 94.1%; p2p equal within
-      0.1 point (70.5-77.9%); settling equal except extended x1.15 (80.3 vs
-      71.2%); motion delay at most 75 vs 68 ms.  16 is not in between: one
-      x0.85 extended run (seed 0, warm) falls to p2p 34% and 120 ms delay.
-    * ``transient_noise_ratio = 2``: a residual alarm in a quiet phase (a
-      false alarm: no plant change) used to hold the correction off for the
-      full ``transient_max_samples`` (1 s), because on noise alone the
-      ratio test cannot pass; the event after it then showed J up to 1.33 /
-      1.64 / 1.75 times its median over the other cycles (fault-free runs of
-      ``benchmarks/faults_seeds.py``, model_interval 32 / 16 / 8).  With the
-      noise-floor test (2-step error energy below 2 (1 + a_1^2) sigma^2)
-      such a transient ends after ``transient_min_samples``: over seeds
-      0-11 the largest cycle-to-cycle J deviation of the fault-free runs
-      falls from 33.2% to 12.8%, and every fault run is within the
-      two-sided 20% band (bias step worst 21.8% -> 10.8%, arm switch 18.1
-      -> 18.2%).  Table 2 (seeds 0-3 cold/warm, nominal and x0.85 / x1.15
-      arm modes) is unchanged: two-cycle runs hold no such alarm; the 1-hour
-      run's J last/first 0.80% (0.85% without).  Without shaping
-      (control only) 0.3-1 give 1-5 points more J at mid/extended but do
-      not reach the p2p target either (the first acceleration peak of a step
-      is beyond any feedback's reach, one sample of computation delay plus
-      3 ms servo delay).
-    * ``shaping_samples = 30``: a step of ``u_ref`` becomes a 75 ms ramp
-      (moving average).  Sweep L = 24-46 (24, 36, 40: seeds 0-1 warm; 28, 30,
-      32, 34: seeds 0-3 cold and warm; 46: the old default, seed 0 warm):
-      the mid settling target (-80%) needs L <= 32 (32: 80.3%, 34: 79.5%,
-      36: 79.0%, 46: 75.5%: the ramp itself outlasts the settling allowed);
-      the extended peak-to-peak target (-75%) holds at 24 (75.6%), 28 (75.5%)
-      and 30 (75.5%) but not at 32 (74.9%) or 34 (74.4%) (the ramp's plateau,
-      2.04 V samples / L, plus the residual ringing; not monotonic in L
-      because of the moving average's nulls); 30 is the longest ramp that
-      keeps both, for the most rigid-body reduction at the retracted arm.
-      Motion delay 55-70 ms (budget 100 ms).  A longer ramp helps only the
-      retracted arm (L 46: J 67.6% mean, still below the targets, see below).
-      ``smoothing`` (eq. 15) keeps the paper's 0.95 (0.5 at L = 28-30: within
-      1 point of every figure).
-      L = 30 is close to the 14 Hz mode's null of the moving average (28.6
-      samples) and to the second null at the mid arm's 25 Hz (31.8), so the
-      ramp alone already takes most of the ringing on the nominal plant
-      (shaping only, seeds 0-3 cold/warm: mid 89.2%, extended 94.8% worst-run
-      mean J, extended p2p 74.9%, below the target; with the feedback 89.5%,
-      95.1%, p2p 75.5%).  With every arm mode 15% lower (seed 0, warm) the
-      ramp no longer fits and the feedback's share shows: extended p2p 69%
-      -> 82%, settling 79% -> 92%, mid J 89.6% -> 92.5%.
-      Retracted arm: no target is reachable there within the 100 ms motion
-      budget.  J is the rigid acceleration pulse of the carriage, the 10 mV
-      sensor bias (0.026 V^2 in 256 samples) and their cross term
-      ``2 b sum(a) = +-0.041 V^2``; reaching 90% of the speed change within
-      145 ms forces ``sum(a)`` into 58 samples, and the best open-loop command
-      with exact plant knowledge (``benchmarks/shaping_bound.py``) gives at
-      most 64-65% on the two events whose acceleration has the bias' sign
-      (83-84% on the other two, 74% mean), its settling 3% better to 72%
-      worse than the uncontrolled run's (the pulse lasts longer than the
-      uncontrolled settling time).  The arm modes are above the 50 Hz filter there
-      (64 Hz), so the feedback has nothing to damp.
-    * ``correction_limit = 0.5`` V with ``correction_run = 20``: divergence
-      guard (a correction held at its bound for 50 ms sends the controller to
-      the transient mode).
-    * ``stuck_samples = 5``: stuck-measurement monitor (see
-      :mod:`controller.sac`).  The plant's sensor noise (0.002 V std, float)
-      never repeats a value exactly, so in fault-free runs the monitor never
-      fires and every fault-free figure is bit-identical with it off
-      (``benchmarks/experiments_table2.py`` defaults, all three arms, seed
-      0).  Fault scenario (``sac-fmu run faults``, sensor stuck 0.5 s in the
-      +X estimation window, seed 0): with it off, J of the next events is
-      7.3-7.6x the fault-free run and J is back within 20% only 14.95 s
-      after the release (max J/J_ref 6.87 from release + 2 s); with 5, the
-      fault is detected 12.5 ms after it starts, estimation is frozen for its
-      whole length, and J is within 20% from 0.95 s after the release (max
-      J/J_ref 1.10 from release + 2 s; the event hit by the fault itself
-      1.93x, shaping alone during the fault).  With a quantising converter
-      choose it above the longest run of equal codes at rest.
-    * ``mean_step_threshold = 0.0015`` V, ``mean_step_window = 100``,
-      ``mean_step_quiet = 200``, ``mean_step_z = 6``: measurement-mean step
-      detector (see :mod:`controller.sac`).  The cumulative mean of eq. (11)
-      cannot follow a step of the sensor bias (0.05 V step at 12.8 s: still
-      ~0.025 V short 12 s later); an exponentially weighted mean instead
-      (``noise_mean_forgetting`` 0.995-0.999, seed 0) follows it but changes
-      the fault-free runs (retracted mean J 57.9% -> 57.3-57.7%, extended
-      p2p and the fault scenario's references move) and still fails the
-      fault scenario at 0.998 (0.05 V: max J/J_ref 1.39 from 2 s after the
-      step, 0.01-0.02 V: 0.41-1.13).  The detector compares the mean of 100
-      quiet samples (>= 0.5 s after a move event) with the quiet level;
-      fault-free (seeds 0-3, 3 arms, 6 cycles of the standard program) the
-      largest ``|m_W - Q|`` is 0.00055-0.00092 V (so 0.0015 V, 1.6x that,
-      still finds a 0.002 V step = the noise std); the z test (a step must
-      also be 6 standard errors of the window mean, from the window's own
-      spread) stops the false alarms of slowly decaying vibration: without
-      it the paper preset (weak damping) had 3-100 false detections per run
-      at mid/extended, with it none (defaults and paper, seeds 0-1, 3 arms).
-      No detection in any fault-free run: every fault-free figure is
-      bit-identical with the detector off.  Fault scenario (Python loop =
-      FMUs, seed 0): bias steps 0.002 / 0.01 / 0.02 / 0.05 V: max J/J_ref
-      from 2 s after the step 1.09 / 1.09 / 1.14 / 1.14 (before: up to 1.6 /
-      ... / 410), recovery 2.95 / 2.95 / 1.45 / 1.45 s.  Window 200 with
-      quiet 300 works on the full program too but never completes a quiet
-      window in the short program (0.9 s segments).
+    The project's best documented set, chosen on the Python closed loop at
+    the three arm presets, seeds 0-3, cold and warm starts; the evidence
+    behind each value is in ``docs/defaults.md``.
 ``PRESETS["paper"]``
-    The paper's section 3.3 values (N_p = 4, R = 0.05, lambda = 0.99,
-    N = 120, confidence 0.99, N_f = 3, n_max = 8, n_init = 2,
-    N_1 = N_2 = 50, F_alpha = 2.73, Delta = 0.1, a_s = 0.95), with the
-    paper's single-move law (eq. 10), an absolute control weight and eq. (15)
-    alone (``shaping_samples = 1``), and the newest estimate in use every
-    sample (``model_interval = 1``; with 8, the former value: mean J 0.2 /
-    4.3 / -12.1% against 0.3 / 4.5 / -12.4%, seed 0 warm).  Everything the
-    paper does not specify keeps the project default (increment model,
-    estimation window, direction memory, correction limit).
+    The paper's section 3.3 values with its single-move law (eq. 10), an
+    absolute control weight, eq. (15) alone (``shaping_samples = 1``) and the
+    newest estimate in use every sample (``model_interval = 1``); everything
+    the paper does not specify keeps the project default.
 
 Examples
 --------
@@ -197,9 +34,10 @@ Examples
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any, Mapping
+
+from controller.validation import check_bool, check_int, check_real, fmt_number
 
 __all__ = [
     "ParameterSpec",
@@ -250,22 +88,23 @@ class ParameterSpec:
         return _FMI_TYPES[self.type]
 
     def range_text(self) -> str:
-        """Allowed range in interval notation, e.g. ``(0, 1]``."""
+        """Allowed range in interval notation, e.g. ``(0, 1]``, ``[1, inf)`` (FMI descriptions)."""
         if self.type is bool:
             return "{True, False}"
-        lo = "-inf" if self.min is None else _fmt(self.min)
-        hi = "inf" if self.max is None else _fmt(self.max)
+        lo = "-inf" if self.min is None else fmt_number(self.min)
+        hi = "inf" if self.max is None else fmt_number(self.max)
         left = "[" if (self.min is not None and self.min_inclusive) else "("
         right = "]" if (self.max is not None and self.max_inclusive) else ")"
         return f"{left}{lo}, {hi}{right}"
 
     def check(self, value: Any) -> Any:
-        """Validate and normalise one value.
+        """Validate and normalise one value (:mod:`controller.validation`).
 
         Returns
         -------
         value
-            The value converted to the declared type.
+            The value converted to the declared type (an integral float is
+            accepted for an integer parameter).
 
         Raises
         ------
@@ -275,49 +114,12 @@ class ParameterSpec:
             Out of range or not finite; the message names the parameter, the
             value and the allowed range.
         """
-        name = self.name
         if self.type is bool:
-            if isinstance(value, bool):
-                return value
-            # numpy bools and 0/1 integers are accepted, nothing else
-            if type(value).__name__ == "bool_" or (
-                isinstance(value, int) and value in (0, 1)
-            ):
-                return bool(value)
-            raise TypeError(f"{name} must be a bool, got {value!r}")
+            return check_bool(self.name, value)
         if self.type is int:
-            if isinstance(value, bool):
-                raise TypeError(f"{name} must be an integer, got {value!r}")
-            if isinstance(value, int):
-                v = int(value)
-            elif isinstance(value, float) and value.is_integer():
-                v = int(value)
-            elif hasattr(value, "__index__"):
-                v = int(value.__index__())
-            else:
-                raise TypeError(f"{name} must be an integer, got {value!r}")
-        else:
-            if isinstance(value, bool):
-                raise TypeError(f"{name} must be a real number, got {value!r}")
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                raise TypeError(f"{name} must be a real number, got {value!r}") from None
-            if not math.isfinite(v):
-                raise ValueError(f"{name} must be finite, in {self.range_text()}, got {value!r}")
-        ok = True
-        if self.min is not None:
-            ok &= v >= self.min if self.min_inclusive else v > self.min
-        if self.max is not None:
-            ok &= v <= self.max if self.max_inclusive else v < self.max
-        if not ok:
-            kind = "an integer in" if self.type is int else "in"
-            raise ValueError(f"{name} must be {kind} {self.range_text()}, got {value!r}")
-        return v
-
-
-def _fmt(x: float) -> str:
-    return str(int(x)) if float(x).is_integer() else repr(float(x))
+            return check_int(self.name, value, self.min, self.max, integral_float=True)
+        return check_real(self.name, value, self.min, self.max, lo_inclusive=self.min_inclusive,
+                          hi_inclusive=self.max_inclusive)
 
 
 # Maximum model order the controller supports (state-space dimension).

@@ -67,7 +67,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.lapack import dgeev as _dgeev, dposv as _dposv
 
-from .identification import check_finite, read_only
+from .identification import read_only
+from .validation import (check_finite, check_horizons, check_int, check_real,
+                         check_state_space, finite_vector)
 
 __all__ = [
     "arx_to_observer_ss",
@@ -79,34 +81,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-
-def _all_finite(arr: FloatArray) -> bool:
-    # one reduction instead of an elementwise isfinite; an overflowing sum falls back to the exact test
-    return math.isfinite(sum(arr.ravel().tolist())) or bool(np.isfinite(arr).all())
-
-
-def _finite_vector(name: str, value: ArrayLike, length: int | None = None) -> FloatArray:
-    arr = np.array(value, dtype=float, copy=True)
-    if arr.ndim != 1:
-        raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
-    if length is not None and arr.shape[0] != length:
-        raise ValueError(f"{name} must have length {length}, got {arr.shape[0]}")
-    if not _all_finite(arr):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
-
-
-def _check_ss(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-    A = np.array(A, dtype=float, copy=True)
-    if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
-        raise ValueError(f"A must be a square (n, n) matrix with n >= 1, got shape {A.shape}")
-    n = A.shape[0]
-    B = _finite_vector("B", np.ravel(B), n)
-    C = _finite_vector("C", np.ravel(C), n)
-    if not _all_finite(A):
-        raise ValueError(f"A must be finite, got {A.tolist()}")
-    return A, B, C
 
 
 def arx_to_observer_ss(a: ArrayLike, b: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -128,11 +102,11 @@ def arx_to_observer_ss(a: ArrayLike, b: ArrayLike) -> tuple[FloatArray, FloatArr
     C : ndarray, shape (n,)
         ``[1, 0, ..., 0]``.
     """
-    a = _finite_vector("a", a)
+    a = finite_vector("a", a)
     n = a.shape[0]
     if n < 1:
         raise ValueError("a must have length n >= 1, got 0")
-    b = _finite_vector("b", b, n)
+    b = finite_vector("b", b, n)
     A = np.zeros((n, n))
     A[:, 0] = -a
     A.ravel()[1 :: n + 1] = 1.0  # the superdiagonal
@@ -158,9 +132,9 @@ def predict_outputs(A: ArrayLike, B: ArrayLike, C: ArrayLike, x: ArrayLike, u_fu
     yhat : ndarray, shape (Np,)
         ``yhat[i-1] = C x(k+i|k)`` with ``x(k+j+1|k) = A x(k+j|k) + B u(k+j)``.
     """
-    A, B, C = _check_ss(A, B, C)
-    xk = _finite_vector("x", x, A.shape[0])
-    u = _finite_vector("u_future", np.ravel(u_future))
+    A, B, C = check_state_space(A, B, C)
+    xk = finite_vector("x", x, A.shape[0])
+    u = finite_vector("u_future", np.ravel(u_future))
     out = np.empty(u.shape[0])
     for j, uj in enumerate(u):
         # (8) X(k+j+1|k) = A X(k+j|k) + B U(k+j)
@@ -222,8 +196,8 @@ def prediction_matrices(A: ArrayLike, B: ArrayLike, C: ArrayLike, horizon: int,
     G : ndarray, shape (Np, Nu)
         ``G[i-1, j] = g_{i-j}`` for ``i > j`` (0 otherwise), ``g_m = C A^(m-1) B``.
     """
-    A, B, C = _check_ss(A, B, C)
-    Np, Nu = _check_horizons(horizon, control_horizon)
+    A, B, C = check_state_space(A, B, C)
+    Np, Nu = check_horizons(horizon, control_horizon)
     return _prediction_matrices(A, B, C, Np, Nu)
 
 
@@ -241,15 +215,6 @@ def _prediction_matrices(A: FloatArray, B: FloatArray, C: FloatArray, Np: int,
     for j in range(Nu):
         G[j:, j] = g[: Np - j]
     return Phi, Gamma, G
-
-
-def _check_horizons(horizon: Any, control_horizon: Any) -> tuple[int, int]:
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
-    if (isinstance(control_horizon, bool) or not isinstance(control_horizon, (int, np.integer))
-            or not 1 <= control_horizon <= horizon):
-        raise ValueError(f"control_horizon must be an integer in [1, horizon={horizon}], got {control_horizon!r}")
-    return int(horizon), int(control_horizon)
 
 
 class KalmanFilter:
@@ -287,13 +252,9 @@ class KalmanFilter:
     """
 
     def __init__(self, n: int, p_init: float = 1.0) -> None:
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"n must be an integer >= 1, got {n!r}")
-        p_init = check_finite("p_init", p_init)
-        if p_init <= 0.0:
-            raise ValueError(f"p_init must be > 0, got {p_init}")
-        self._p_init = p_init
-        self._alloc(int(n))
+        n = check_int("n", n, 1)
+        self._p_init = check_real("p_init", p_init, 0.0, lo_inclusive=False)
+        self._alloc(n)
         self.A = np.zeros((self.n, self.n))
         self.B = np.zeros(self.n)
         self.C = np.zeros(self.n)
@@ -348,13 +309,9 @@ class KalmanFilter:
         coordinates change meaning with the coefficients, so after a model change
         call :meth:`rebuild_from_history`).
         """
-        A, B, C = _check_ss(A, B, C)
-        noise_var = check_finite("noise_var", noise_var)
-        meas_var = check_finite("meas_var", meas_var)
-        if noise_var <= 0.0:
-            raise ValueError(f"noise_var must be > 0, got {noise_var}")
-        if meas_var < 0.0:
-            raise ValueError(f"meas_var must be >= 0, got {meas_var}")
+        A, B, C = check_state_space(A, B, C)
+        noise_var = check_real("noise_var", noise_var, 0.0, lo_inclusive=False)
+        meas_var = check_real("meas_var", meas_var, 0.0)
         n = A.shape[0]
         if n != self.n:
             self._alloc(n)
@@ -378,9 +335,7 @@ class KalmanFilter:
 
     def reset_covariance(self, p_s: float) -> None:
         """``P = p_s * I`` (paper 3.2, on an abrupt change); ``p_s > 0``."""
-        p_s = check_finite("p_s", p_s)
-        if p_s <= 0.0:
-            raise ValueError(f"p_s must be > 0, got {p_s}")
+        p_s = check_real("p_s", p_s, 0.0, lo_inclusive=False)
         self.P = p_s * np.eye(self.n)
         self._classify_P()
 
@@ -518,16 +473,14 @@ class KalmanFilter:
         """
         self._require_model()
         n = self.n
-        y = _finite_vector("y_hist", np.ravel(y_hist))
-        u = _finite_vector("u_hist", np.ravel(u_hist))
+        y = finite_vector("y_hist", np.ravel(y_hist))
+        u = finite_vector("u_hist", np.ravel(u_hist))
         if y.shape[0] < n:
             raise ValueError(f"y_hist must hold at least n={n} samples, got {y.shape[0]}")
         if u.shape[0] < n - 1:
             raise ValueError(f"u_hist must hold at least n-1={n - 1} samples, got {u.shape[0]}")
         if p_reset is not None:
-            p_reset = check_finite("p_reset", p_reset)
-            if p_reset < 0.0:
-                raise ValueError(f"p_reset must be >= 0, got {p_reset}")
+            p_reset = check_real("p_reset", p_reset, 0.0)
         x = np.empty(n)
         x[0] = y[-1]
         if n > 1:
@@ -615,11 +568,9 @@ class PredictiveLaw:
 
     def __init__(self, A: ArrayLike, B: ArrayLike, C: ArrayLike, horizon: int = 4, weight: float = 0.05,
                  control_horizon: int = 1, relative_weight: bool = False) -> None:
-        A, B, C = _check_ss(A, B, C)
-        Np, Nu = _check_horizons(horizon, control_horizon)
-        weight = check_finite("weight", weight)
-        if weight < 0.0:
-            raise ValueError(f"weight must be >= 0, got {weight}")
+        A, B, C = check_state_space(A, B, C)
+        Np, Nu = check_horizons(horizon, control_horizon)
+        weight = check_real("weight", weight, 0.0)
         self.A, self.B, self.C = A, B, C
         self.horizon, self.control_horizon = Np, Nu
         self.weight, self.relative_weight = weight, bool(relative_weight)
@@ -665,7 +616,7 @@ class PredictiveLaw:
 
     def control_sequence(self, x_hat: ArrayLike, u_s: float) -> FloatArray:
         """All ``Nu`` optimal moves (for analysis; the law applies the first)."""
-        x = _finite_vector("x_hat", x_hat, self.A.shape[0])
+        x = finite_vector("x_hat", x_hat, self.A.shape[0])
         u_s = check_finite("u_s", u_s)
         f = self.Phi @ x + self.Gamma * u_s
         if not np.any(self.G):
@@ -684,7 +635,5 @@ class PredictiveLaw:
 
     def is_stable(self, margin: float = 1.0) -> bool:
         """True if all closed-loop poles satisfy ``|p| < margin`` (``margin > 0``)."""
-        margin = check_finite("margin", margin)
-        if margin <= 0.0:
-            raise ValueError(f"margin must be > 0, got {margin}")
+        margin = check_real("margin", margin, 0.0, lo_inclusive=False)
         return bool(np.abs(self.closed_loop_poles()).max() < margin)

@@ -60,7 +60,6 @@ modified: an output kept from an earlier step stays valid.
 from __future__ import annotations
 
 import copy
-import math
 from typing import Any
 
 from controller.estimation import DataHistory, Estimator, Identifiability, OrderSupervisor
@@ -69,6 +68,7 @@ from controller.model import ModelInUse
 from controller.parameters import ControllerParameters
 from controller.part import Part
 from controller.predictive import KalmanFilter
+from controller.validation import check_sample
 from controller.supervision import (ChangeDetection, DirectionMemory, MeanStepDetector,
                                     MeasurementMean, MoveEvents, ReferenceRule, StuckMonitor,
                                     TransientSupervisor)
@@ -86,25 +86,6 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 
 # 4: the state is {part name: part state} (controller.part.Part)
 _STATE_VERSION = "SupervisoryAdaptiveController-state-4"
-
-
-def _sample(y: Any, u_ref: Any, direction: Any) -> tuple[float, float, int]:
-    """One sample's inputs checked and converted; ValueError naming the bad value."""
-    try:
-        yf = float(y)
-        uf = float(u_ref)
-    except (TypeError, ValueError):
-        raise ValueError(f"y and u_ref must be finite real numbers, got y={y!r}, "
-                         f"u_ref={u_ref!r}") from None
-    if not (math.isfinite(yf) and math.isfinite(uf)):
-        raise ValueError(f"y and u_ref must be finite, got y={y!r}, u_ref={u_ref!r}")
-    try:
-        bad_dir = isinstance(direction, bool) or direction not in (-1, 0, 1)
-    except TypeError:   # e.g. an array
-        bad_dir = True
-    if bad_dir:
-        raise ValueError(f"direction must be -1, 0 or 1, got {direction!r}")
-    return yf, uf, int(direction)
 
 
 class SupervisoryAdaptiveController:
@@ -185,7 +166,7 @@ class SupervisoryAdaptiveController:
         """
         # everything is checked before the state is touched (the FMU adapter skips a
         # bad sample on ValueError and relies on the state being unchanged)
-        y, u_ref, direction = _sample(y, u_ref, direction)
+        y, u_ref, direction = check_sample(y, u_ref, direction)
         p = self.params
         hist, est, model, tr = self.history, self.estimator, self.model, self.transient
         hist.t += 1
