@@ -4,7 +4,7 @@ Every check raises a builtin error whose message names the value and what
 was expected, e.g. ``forgetting must be in (0, 1], got 1.2``:
 
 * :class:`TypeError` for a value of the wrong type (a float for an integer,
-  a bool for a number, text for a number);
+  a bool for a number, anything ``float()`` cannot read for a real number);
 * :class:`ValueError` for a value of the right type out of its range, or
   not finite.
 
