@@ -230,3 +230,11 @@ def test_library_errors_are_builtin_subclasses(tmp_path):
         open_plant(tmp_path, "mid")
     with pytest.raises(ValueError, match="preset must be one of"):
         open_plant(tmp_path, "middle")
+
+
+def test_build_help_states_the_capacity_limit_of_the_controller(capsys):
+    from controller.parameters import N_MAX_LIMIT
+
+    with pytest.raises(SystemExit):
+        cli.main(["build", "--help"])
+    assert f"1 to {N_MAX_LIMIT}" in " ".join(capsys.readouterr().out.split())
