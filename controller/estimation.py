@@ -107,8 +107,9 @@ class DataHistory(Part):
 class OrderSupervisor(Part):
     """F-test order indication and the order-change rule (the paper, section 2.3).
 
-    The rule accepts a new order only after a run of consistent indications:
-    ``order_persistence`` samples for an increase, ``order_persistence_down``
+    The rule accepts a new order only when the run of consistent indications
+    is greater than ``order_persistence`` (the paper's N_f: "greater than a
+    pre-set threshold N_f") for an increase, than ``order_persistence_down``
     for a decrease; the accepted order is the most conservative indication
     of the run (smallest increase, largest decrease).  Without
     ``supervise_order`` every indication is accepted at once.
@@ -166,7 +167,8 @@ class OrderSupervisor(Part):
             self.streak_count = 1
             self.streak_target = k_test
         need = self.persistence_up if d > 0 else self.persistence_down
-        if self.streak_count >= need:
+        # section 2.3: accepted iff the run of consistent tests is GREATER than N_f
+        if self.streak_count > need:
             self.accepted = self.streak_target
             self.streak_dir = 0
             self.streak_count = 0
@@ -192,7 +194,8 @@ class Identifiability(Part):
     BLOCKS = ("monitor",)
 
     def __init__(self, p: ControllerParameters) -> None:
-        self.monitor = IdentifiabilityMonitor(info_init=p.info_init)
+        self.monitor = IdentifiabilityMonitor(info_init=p.info_init,
+                                              min_pivot=p.identifiability_threshold)
         self.window = p.estimation_window
         self.supervise = p.supervise_identifiability
         self.identifiable = False

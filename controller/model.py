@@ -12,14 +12,19 @@ with ``control_horizon > 1``).  Whenever the model changes:
   data history (the filter of an exact ARX model is dead-beat), with the
   equation-error variance ``s2 = (1 - lambda) J_k`` from the identifier's loss;
 * the law is rebuilt and checked: closed loop of model and law stable with
-  ``stability_margin`` (only with ``supervise_transient``) and a non-zero
-  step response; a model that fails has no law (``ok`` False).
+  ``stability_margin`` (only with ``supervise_transient`` and
+  ``stability_check``) and a non-zero step response; a model that fails has no
+  law (``ok`` False);
+* the two-step forecast of the model on the measured past
+  (:class:`controller.forecast.ArxForecaster`, the ``y_pred2_arx`` output) is
+  set to it.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from controller.estimation import DataHistory, Estimator
+from controller.forecast import ArxForecaster
 from controller.identification import read_only
 from controller.parameters import ControllerParameters
 from controller.part import Part
@@ -56,6 +61,9 @@ class ModelInUse(Part):
         State estimate on its observer form.
     law : PredictiveLaw or None
         The law (derived from the model: not part of the state).
+    forecaster : ArxForecaster
+        Two-step forecast of the model on u (derived from the model: not part
+        of the state).
     """
 
     FIELDS = ("order", "a", "b", "ok", "validated", "since_renewal")
@@ -75,6 +83,7 @@ class ModelInUse(Part):
         self.since_renewal = 0
         self.kf = KalmanFilter(1, p_init=p.kalman_reset)
         self.law: PredictiveLaw | None = None
+        self.forecaster = ArxForecaster()
 
     def use_estimate(self, order: int) -> None:
         """Make the identifier's current ARX(order, order-1) estimate the model in use."""
@@ -97,8 +106,8 @@ class ModelInUse(Part):
             b_u = np.concatenate((b, [0.0])) - np.concatenate(([0.0], b))
         else:
             a_u, b_u = a, b
+        self.forecaster.set_model(a_u, b_u)
         A, B, C = arx_to_observer_ss(a_u, b_u)
-        n = A.shape[0]
         # s2 = (1 - lambda) J_k: the equation-error variance of the estimate
         s2 = max((1.0 - self._lam) * self._estimator.ident.loss(order), 1e-12)
         self.kf.set_model(A, B, C, noise_var=s2)
@@ -108,7 +117,7 @@ class ModelInUse(Part):
                                 p.relative_weight)
             # the stability check belongs to the transient supervision: without it the
             # law is used whatever its closed-loop poles (the unsupervised baseline)
-            ok = bool(law.g.any()) and (not p.supervise_transient
+            ok = bool(law.g.any()) and (not p.supervise_transient or not p.stability_check
                                           or law.is_stable(p.stability_margin))
         except ValueError:
             law, ok = None, False
@@ -127,6 +136,12 @@ class ModelInUse(Part):
                     or event):
                 self.use_estimate(accepted)
 
+    def forecast2(self, u: float) -> float:
+        """``y_pred2_arx`` without the mean: ``yhat(t+2|t)`` of the model on the measured
+        past (history up to ``y_c(t)``, ``u(t-1)``), ``u(t+1) = u(t) = u`` (V)."""
+        h = self._history
+        return self.forecaster.forecast(h.y, h.u, u)
+
     def rebuild_state(self) -> None:
         """Kalman state rebuilt exactly from the last outputs and inputs of the history."""
         n = self.kf.n
@@ -137,6 +152,14 @@ class ModelInUse(Part):
         # the law is a deterministic function of the model in use (kf.A, kf.B, kf.C)
         p = self._p
         self.law = None
+        if self.kf.has_model:
+            # the forecaster's model is the model in use on u, as use() sets it
+            k = self.order
+            a_k, b_k = self.a[:k], self.b[:k]
+            if p.increment_model:
+                a_k, b_k = (np.concatenate((a_k, [0.0])),
+                            np.concatenate((b_k, [0.0])) - np.concatenate(([0.0], b_k)))
+            self.forecaster.set_model(a_k, b_k)
         if self.ok and self.kf.has_model:
             self.law = PredictiveLaw(self.kf.A, self.kf.B, self.kf.C, p.horizon,
                                      p.control_weight, p.control_horizon, p.relative_weight)

@@ -160,7 +160,7 @@ def test_settings_validation():
         SafetySettings(growth=0.5)
     with pytest.raises(ValueError, match="rise_samples must be an integer >= 1, got 0"):
         SafetySettings(rise_samples=0)
-    with pytest.raises(ValueError, match=r"safety_growth must be in \(1, inf\), got 1.0"):
+    with pytest.raises(ValueError, match="safety_growth must be > 1, got 1.0"):
         ControllerParameters(safety_growth=1.0)
 
 
