@@ -55,13 +55,15 @@ STEPS: tuple[tuple[str, str, Mapping[str, Any]], ...] = (
      {"horizon": 20, "control_horizon": 5}),
     ("+ relative weight", "R = 3 x sum g_i^2 of the model", {"relative_weight": True,
                                                               "control_weight": 3.0}),
-    ("+ reference ramp", "30-sample moving average of u_ref before eq. (15)",
-     {"shaping_samples": 30}),
+    ("+ reference ramp", "40-sample (100 ms) moving average of u_ref before eq. (15)",
+     {"shaping_samples": 40}),
     ("+ forgetting 0.998", "lambda 0.99 -> 0.998", {"forgetting": 0.998}),
     ("+ model interval 32", "model in use renewed every 32 samples while estimating",
      {"model_interval": 32}),
-    ("+ order pinned at 12 (= defaults)", "n_max = n_init = 12, decreases after 100000 "
+    ("+ order pinned at 12", "n_max = n_init = 12, decreases after 100000 "
      "indications", {"n_max": 12, "n_init": 12, "order_persistence_down": 100000}),
+    ("+ safety supervisor (= defaults)", "authority of the correction: dropped when it "
+     "hurts, back only on a model that predicts", {"safety": True}),
 )
 
 #: Arm presets (plant FMUs).
@@ -211,7 +213,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
               "(mean J improvement over the four events, and the worst event).", ""]
     lrows = []
     for label, _ in loo:
-        key = "+ order pinned at 12 (= defaults)" if label == "defaults" else label
+        key = "+ safety supervisor (= defaults)" if label == "defaults" else label
         cells = [label]
         for arm in arms:
             v = [100 * by[(key, arm, e)]["J_improvement"] for e in EVENT_NAMES]
