@@ -47,6 +47,9 @@ Composition, one call of :meth:`SupervisoryAdaptiveController.step` per sample:
      history and ``mode = 1`` resumes at once if the held model was in
      control when the fault began (else the transient mode runs).
      Exposed as :attr:`SupervisoryAdaptiveController.measurement_stuck`.
+     The samples of a communication step of several sample periods
+     (:meth:`SupervisoryAdaptiveController.step_held`, inputs held by the
+     master) are supervised the same way: held values are not measurements.
    * measurement-mean step (``mean_step_threshold``, 0 = off): the
      cumulative mean of eq. (11) cannot follow a step of the sensor bias
      (after 12 s it still lacks half of it).  *Quiet* samples are those at
@@ -277,6 +280,8 @@ class SupervisoryAdaptiveController:
         self._mean_step = False      # a step was detected on this sample
         self._pre_event: dict[str, Any] | None = None   # estimator at the last move event
         self._mean_offset = 0.0      # sum of the detected mean steps (V)
+        # True only inside step_held (never between calls, so not part of the state)
+        self._held = False
 
     # ------------------------------------------------------------------ helpers
     def _estimator_state(self) -> dict[str, Any]:
@@ -416,14 +421,24 @@ class SupervisoryAdaptiveController:
         transient mode.
         """
         p = self.params
-        if p.stuck_samples == 0:
+        if self._held:
+            # a sample of a communication step of several samples (step_held): the
+            # inputs are held copies, not measurements; supervised as a stuck one
+            self._y_raw_prev = y
+            self._same_run = 0
+            if not self._stuck:
+                self._stuck = True
+                self._stuck_resume = self._mode == 1 and self._model_validated
+            self._stuck_hold = self._hlen
+            return False
+        if p.stuck_samples == 0 and not self._stuck:
             return False
         if self._t > 0 and y == self._y_raw_prev:
             self._same_run += 1
         else:
             self._same_run = 0
         self._y_raw_prev = y
-        if self._same_run >= p.stuck_samples:
+        if p.stuck_samples and self._same_run >= p.stuck_samples:
             if not self._stuck:
                 self._stuck = True
                 self._stuck_resume = self._mode == 1 and self._model_validated
@@ -824,6 +839,61 @@ class SupervisoryAdaptiveController:
             "cusum_high": float(self.cusum.high), "cusum_low": float(self.cusum.low),
             "mode": int(self._mode),
         }
+
+    def step_held(self, y: float, u_ref: float, direction: int, samples: int) -> dict[str, Any]:
+        """Run ``samples`` samples with the inputs held (a coarse communication step).
+
+        A master whose communication step is ``samples`` sample periods gives
+        one value of each input per step, held over it.  Held values are not
+        measurements: a held ``y`` is a copy of one sample of a signal that
+        vibrates at 20-35 Hz, and the command the master applies is held over
+        the step too, so an ARX model fitted to these data would not be a model
+        of the plant.  Every sample of such a step is therefore supervised like
+        a stuck measurement (see :meth:`_update_stuck`): nothing is estimated
+        (identifier, order test, measurement mean and change tests are not
+        fed), the model in use is held, the Kalman filter only predicts,
+        ``u = u_s`` and ``mode = 0``.  The reference rule (shaping pre-filter
+        and eq. (15)) runs at the sample rate, so the reference reaches the
+        servo as with one-sample steps.  When one-sample steps resume,
+        estimation and control come back after the stuck monitor's hold-off
+        of ``n_max + 3`` samples (the history depth: no held value is left in
+        the regressors or the Kalman rebuild).  ``samples = 1`` is exactly
+        :meth:`step`.
+
+        Parameters
+        ----------
+        y : float
+            Measured vibration at the start of the step (V).
+        u_ref : float
+            Reference command of the motion program, held over the step (V).
+        direction : int
+            Direction of travel (+1, -1, 0 at rest), held over the step.
+        samples : int
+            Number of sample periods of the step, >= 1.
+
+        Returns
+        -------
+        dict
+            The outputs of the last sample of the step (as :meth:`step`).
+
+        Raises
+        ------
+        ValueError
+            ``samples`` not a positive integer, or inputs rejected by
+            :meth:`step` (the state is left unchanged).
+        """
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+            raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+        if samples == 1:
+            return self.step(y, u_ref, direction)
+        self._held = True
+        try:
+            out = self.step(y, u_ref, direction)   # validates before any change
+            for _ in range(int(samples) - 1):
+                out = self.step(y, u_ref, direction)
+        finally:
+            self._held = False
+        return out
 
     # ------------------------------------------------------------------ state
     _SCALARS: tuple[str, ...] = (

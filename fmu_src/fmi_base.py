@@ -44,9 +44,12 @@ It also works around the faults of pythonfmu 0.7.0's C++ wrapper (see
 - ``DEFER_PARAMETER_VALIDATION`` (the controller): parameters set before
   ``exitInitializationMode`` are checked one by one and the model is built,
   and the parameter set validated as a whole, at ``exitInitializationMode``.
-- Step sizes within a few ulps of the sample period (libcosim computes
-  ``h = t(k+1) - t(k)`` from its integer-ns clock) are taken as exactly one
-  sample period.
+- ``FmuSpec.fixed_step`` (the controller): a communication step must be a
+  whole multiple ``m`` of the sample period; it runs ``m`` samples with the
+  inputs held (:meth:`ThinSlave._model_steps`), and any other step is refused
+  with a log line naming both values. Step sizes within a few ulps of a
+  multiple (libcosim computes ``h = t(k+1) - t(k)`` from its integer-ns
+  clock, fmpy ``h = (k+1) H - k H``) are taken as exactly that multiple.
 
 This module is copied into every FMU under a unique module name (with the
 import of the codec rewritten accordingly), see :mod:`fmu_src.build`.
@@ -267,7 +270,10 @@ class FmuSpec:
     sample_period : float
         Sample period (s); the DefaultExperiment step size.
     fixed_step : bool
-        Reject ``doStep`` with a step size other than ``sample_period``.
+        Sampled FMU: a ``doStep`` must span a whole multiple ``m`` of
+        ``sample_period`` (``m`` samples with the inputs held); any other step
+        size is refused. The master must keep its step constant
+        (``canHandleVariableCommunicationStepSize = false``).
     error_status : bool
         Give the FMU a C forwarding binary (``fmu_src/status_forwarder.c``)
         so that a call that fails on the Python side returns ``fmi2Error``
@@ -435,7 +441,9 @@ def documentation_html(spec: FmuSpec) -> str:
                 v.description)) + "</tr>")
     options = (f"<p>FMI 2.0 co-simulation, modelIdentifier <code>{escape(spec.model_identifier)}</code>; "
                f"sample period {spec.sample_period!r} s; communication step: "
-               + ("exactly one sample period (other step sizes are refused)" if spec.fixed_step
+               + ("a whole multiple m of the sample period, kept constant by the master: one "
+                  "sample period is one sample; m periods run m samples with the inputs held "
+                  "(other step sizes are refused)" if spec.fixed_step
                   else "any positive step size")
                + "; getting, setting and serializing the FMU state are supported (the state "
                  "includes the parameters and the FMU time).</p>")
@@ -574,6 +582,23 @@ class ThinSlave(Fmi2Slave):
         """Current outputs of the model, dict by FMI name."""
         raise NotImplementedError
 
+    def _model_steps(self, model: Any, inputs: dict, time: float, h: float,
+                     samples: int) -> Optional[Mapping]:
+        """Advance a sampled model (``FmuSpec.fixed_step``) by ``samples`` > 1 samples.
+
+        ``h = samples * sample_period``; the inputs are held over the step.
+        Default: :meth:`_model_step` once per sample period; an adapter whose
+        model treats held samples differently overrides it.
+        """
+        dt = h / samples
+        out = None
+        for i in range(samples):
+            o = self._model_step(model, inputs, time + i * dt, dt)
+            if o is None:
+                return out
+            out = o
+        return out
+
     def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> Optional[Mapping]:
         """Advance the model over ``[time, time + h]``; return the outputs at ``time + h``.
 
@@ -630,6 +655,7 @@ class ThinSlave(Fmi2Slave):
         # the step size of the last accepted doStep (as passed, and as used): the fast path
         self._fast_step: Optional[float] = None
         self._fast_h = 0.0
+        self._fast_m = 1
         self._params_dirty = False
         # by value reference, for the get*/set* fast paths: every name per type,
         # the input variables per type
@@ -814,13 +840,16 @@ class ThinSlave(Fmi2Slave):
                 # every check of _accept_step passed for it and nothing it reads
                 # has changed (the sample period is a fixed parameter; a restored
                 # state or a new initialisation clears _fast_step)
-                t, h = current_time, self._fast_h
+                t, h, m = current_time, self._fast_h, self._fast_m
             else:
                 accepted = self._accept_step(current_time, step_size)
                 if accepted is None:
                     return False
-                t, h = accepted
-            outputs = self._model_step(self._model, self._values, t, h)
+                t, h, m = accepted
+            if m == 1:
+                outputs = self._model_step(self._model, self._values, t, h)
+            else:
+                outputs = self._model_steps(self._model, self._values, t, h, m)
             if outputs is not None:
                 # every step returns all outputs: the previous ones are replaced
                 self._raw_out = outputs
@@ -833,9 +862,11 @@ class ThinSlave(Fmi2Slave):
             return False
 
     def _accept_step(self, current_time: float, step_size: float) -> Optional[tuple]:
-        """Check a doStep call; ``(t, h)`` to step with, or None (refusal logged).
+        """Check a doStep call; ``(t, h, samples)`` to step with, or None (refusal logged).
 
-        An accepted step size is remembered for doStep's fast path.
+        ``samples`` is the number of sample periods in the step of a sampled
+        FMU (``FmuSpec.fixed_step``), else 1. An accepted step size is
+        remembered for doStep's fast path.
         """
         self._fast_step = None
         if self._pending_error is not None:
@@ -855,20 +886,27 @@ class ThinSlave(Fmi2Slave):
             return None
         # a parameter "sample_period" (controller) overrides the build-time value
         tsp = float(self._values.get("sample_period", spec.sample_period))
-        if h != tsp and abs(h - tsp) <= 4.0 * math.ulp(max(abs(t), abs(t + h), tsp)):
-            # the host's floating-point time arithmetic (libcosim passes
-            # h = t(k+1) - t(k) of its integer-ns clock): one sample period
+        m = 1
+        if spec.fixed_step:
+            m = max(1, round(h / tsp))
+            hm = m * tsp
+            if h != hm and abs(h - hm) <= 4.0 * math.ulp(max(abs(t), abs(t + h), hm)):
+                # the host's floating-point time arithmetic (libcosim passes
+                # h = t(k+1) - t(k) of its integer-ns clock): m sample periods
+                h = hm
+            if h != hm:
+                self._log(f"doStep: communication step size {h!r} s is not a whole multiple "
+                          f"of the sample period {tsp!r} s (one sample period = one sample, "
+                          f"m periods = m samples with the inputs held)", Fmi2Status.error)
+                return None
+        elif h != tsp and abs(h - tsp) <= 4.0 * math.ulp(max(abs(t), abs(t + h), tsp)):
             h = tsp
-        if spec.fixed_step and h != tsp:
-            self._log(f"doStep: communication step size {h!r} s differs from the sample "
-                      f"period {tsp!r} s (one step = one sample)", Fmi2Status.error)
-            return None
         if abs(t - self._time) > 1e-6 * h:
             self._log(f"doStep: currentCommunicationPoint {t!r} s differs from the FMU "
                       f"time {self._time!r} s", Fmi2Status.error)
             return None
-        self._fast_step, self._fast_h = step_size, h
-        return t, h
+        self._fast_step, self._fast_h, self._fast_m = step_size, h, m
+        return t, h, m
 
     def _set_one(self, var: VarSpec, value: Any) -> None:
         if var.causality == "input" and self._phase != "terminated":

@@ -12,8 +12,12 @@ capacity ``n_max`` (``sac-fmu build --n-max 12``): outputs ``a[1]..a[N]``,
 Behaviour at the FMI boundary (documented in README.md, "FMU interfaces", and the FMU's
 ``documentation/index.html``):
 
-- one ``doStep`` = one sample; a step other than ``sample_period`` is an
-  error naming both values (:class:`fmu_src.fmi_base.ThinSlave`);
+- a ``doStep`` of one ``sample_period`` is one sample
+  (``SupervisoryAdaptiveController.step``); a step of a whole multiple ``m``
+  of it runs ``m`` samples with the inputs held
+  (``SupervisoryAdaptiveController.step_held``: held values are not
+  measurements, nothing is estimated from them and ``u = u_s``); any other
+  step is an error naming both values (:class:`fmu_src.fmi_base.ThinSlave`);
 - parameters set before ``exitInitializationMode`` are checked one by one
   against their declared type and range when set, and as a whole
   (:class:`controller.parameters.ControllerParameters`, cross-checks such as
@@ -180,7 +184,8 @@ def fmu_specs(n_max: int = 8) -> list:
     return [FmuSpec(
         MODEL_IDENTIFIER,
         f"Supervisory adaptive vibration controller of a CMM X axis (capacity n_max = "
-        f"{int(n_max)}); one communication step = one sample",
+        f"{int(n_max)}); one sample period = one sample, a step of m periods = m samples "
+        "with the inputs held",
         controller_variables(n_max), adapter_module="sac_controller_slave",
         adapter_class="SacControllerSlave", packages=PACKAGES,
         sample_period=float(SPEC_BY_NAME["sample_period"].default), fixed_step=True,
@@ -235,6 +240,21 @@ class SacControllerSlave(ThinSlave):
         # abs(nan) <= limit is False: one comparison per input covers NaN, inf, huge
         if abs(y) <= INPUT_LIMIT and abs(u_ref) <= INPUT_LIMIT and -1 <= d <= 1:
             return model.step(y, u_ref, d)
+        self._log_bad_sample(time, y, u_ref, d)
+        return None
+
+    def _model_steps(self, model: Any, inputs: dict, time: float, h: float,
+                     samples: int) -> Optional[Mapping]:
+        # a communication step of `samples` sample periods, the inputs held over it
+        y = inputs["y"]
+        u_ref = inputs["u_ref"]
+        d = inputs["direction"]
+        if abs(y) <= INPUT_LIMIT and abs(u_ref) <= INPUT_LIMIT and -1 <= d <= 1:
+            return model.step_held(y, u_ref, d, samples)
+        self._log_bad_sample(time, y, u_ref, d)
+        return None
+
+    def _log_bad_sample(self, time: float, y: float, u_ref: float, d: int) -> None:
         bad = []
         if not abs(y) <= INPUT_LIMIT:
             bad.append(f"y = {y!r}")
@@ -245,7 +265,6 @@ class SacControllerSlave(ThinSlave):
         self._log(f"doStep(t={time!r}): bad sample {', '.join(bad)} (|y|, |u_ref| must be "
                   f"finite and <= {INPUT_LIMIT!r} V): sample skipped, controller state "
                   "unchanged, outputs held", Fmi2Status.warning)
-        return None
 
     def _expand_outputs(self, raw: Mapping) -> dict:
         out = {name: raw[name] for name in _SCALAR_OUTPUTS}

@@ -16,9 +16,9 @@
    the state unchanged, the process alive;
 7. two instances stepped alternately in one process: each equals the run of a
    single instance;
-8. for an FMU that cannot handle variable step sizes: a step of twice the
-   default step is refused with a non-OK status and a log line naming both
-   step sizes;
+8. for an FMU that cannot handle variable step sizes: a step of 1.5 times
+   the default step (not a whole multiple of it) is refused with a non-OK
+   status and a log line naming both step sizes;
 9. the same run in libcosim (libcosimpy, fixed step in integer ns), with the
    outputs compared with fmpy's.
 
@@ -344,12 +344,12 @@ def _worker(path: Path) -> dict:
             str(md.coSimulation.canHandleVariableCommunicationStepSize).lower() == "false":
         nlog = len(logs.messages)
         try:
-            f1.doStep(n * h, 2 * h)
+            f1.doStep(n * h, 1.5 * h)
             refused = False
         except FMICallException:
             refused = True
-        named = any(repr(h) in m and repr(2 * h) in m for _, m in logs.messages[nlog:])
-        checks.append(dict(name="communication step other than the sample period refused",
+        named = any(repr(h) in m and repr(1.5 * h) in m for _, m in logs.messages[nlog:])
+        checks.append(dict(name="communication step not a multiple of the sample period refused",
                            ok=refused and named,
                            detail=f"refused={refused}, log names both steps={named}"))
     for f in (f1, f2):

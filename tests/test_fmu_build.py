@@ -404,11 +404,12 @@ def test_toy_fmu_fixed_step_arrays_and_nested_state(toy_fmu):
                 f.fmu.getInteger([vr["count"]])[0], f.fmu.getBoolean([vr["positive"]])[0])
 
     try:
-        # a step other than the sample period is refused, naming both values
+        # a step that is not a whole multiple of the sample period is refused,
+        # naming both values
         n0 = len(f.logs)
         with pytest.raises(FMICallException):
-            f.fmu.doStep(0.0, 0.005)
-        assert any("0.005" in m and "0.0025" in m for _, m in f.logs[n0:])
+            f.fmu.doStep(0.0, 0.00375)
+        assert any("0.00375" in m and "0.0025" in m for _, m in f.logs[n0:])
         # an exception inside the model does not cross the FMI boundary
         # (pythonfmu would turn it into fmi2Fatal and free the instance):
         # logged, doStep refused with fmi2Discard, the instance keeps working
@@ -438,6 +439,42 @@ def test_toy_fmu_fixed_step_arrays_and_nested_state(toy_fmu):
         prev = s
     assert out + tail == ref
     assert again == tail and again2 == tail
+
+
+def test_toy_fmu_step_of_m_sample_periods_runs_m_samples_with_inputs_held(toy_fmu):
+    from fmpy.fmi1 import FMICallException
+
+    from test_fmu_plant import Fmu
+
+    f = Fmu(toy_fmu, "toy_multi")
+    vr = f.vr
+    h = 0.0025
+    try:
+        f.fmu.setReal([vr["x"]], [0.5])
+        f.fmu.setInteger([vr["direction"]], [1])
+        f.fmu.doStep(0.0, 3 * h)                 # three samples, x held
+        first = f.fmu.getReal([vr["s"], vr["a[1]"], vr["a[2]"]]), \
+            f.fmu.getInteger([vr["count"]])[0]
+        f.fmu.setReal([vr["x"]], [-1.0])
+        # the second step from fmpy-like time arithmetic: a few ulps off 2 periods
+        t = 3 * h
+        f.fmu.doStep(t, (t + 2 * h) - t)
+        second = f.fmu.getReal([vr["s"], vr["a[1]"], vr["a[2]"]]), \
+            f.fmu.getInteger([vr["count"]])[0]
+        # a step that is not a multiple is refused after multi-sample steps too
+        with pytest.raises(FMICallException):
+            f.fmu.doStep(5 * h, 1.5 * h)
+    finally:
+        f.close()
+    # reference: the recurrence written out, 3 samples of x = 0.5 then 2 of -1.0
+    xs = [0.5] * 3 + [-1.0] * 2
+    s_hist = []
+    s = 0.0
+    for x in xs:
+        s += 0.5 * x
+        s_hist.append(s)
+    assert first == ([s_hist[2], s_hist[2], s_hist[1]], 3)
+    assert second == ([s_hist[4], s_hist[4], s_hist[3]], 5)
 
 
 def test_toy_fmu_passes_the_validator(toy_fmu):

@@ -443,7 +443,7 @@ def test_error_status_in_two_extractions_of_the_fmu_in_one_process(fmu_dir):
                 f.fmu.deSerializeFMUstate(b"not a state" * 8)
             assert exc.value.status == 3
             with pytest.raises(FMICallException) as exc:
-                f.fmu.doStep(0.0, 2 * H)
+                f.fmu.doStep(0.0, 1.5 * H)  # not a whole multiple
             assert exc.value.status == 3
     finally:
         for f in insts:
