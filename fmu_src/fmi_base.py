@@ -7,8 +7,8 @@ variables from that table, writes a complete ``modelDescription.xml`` from it
 by FMI name, and leaves to a subclass only the model calls
 (``_build_model``, ``_model_outputs``, ``_model_step``, ``_apply_tunable``).
 
-It also works around the faults of pythonfmu 0.7.0's C++ wrapper (see
-``/work/shared/pythonfmu-notes.md``):
+It also works around the faults of pythonfmu 0.7.0's C++ wrapper (each found
+by experiment with small FMUs; listed here with its workaround):
 
 - A Python exception in any FMI call becomes ``fmi2Fatal`` and the wrapper then
   releases the instance's Python objects while still using them. Every entry

@@ -4,12 +4,12 @@ One variable table (:func:`controller_variables`), built from the
 controller's own parameter table :data:`controller.parameters.PARAMETER_SPECS`
 (nothing duplicated here), and one adapter class
 (:class:`SacControllerSlave`). :func:`fmu_specs` gives the single FMU
-``SupervisoryAdaptiveController`` of ``../shared/CONTRACT.md`` at a build
+``SupervisoryAdaptiveController`` (``docs/interface.md``) at a build
 capacity ``n_max`` (``sac-fmu build --n-max 12``): outputs ``a[1]..a[N]``,
 ``b[0]..b[N-1]``, ``loss[1]..loss[N]`` with ``N = n_max``; the parameter
 ``n_max`` (and ``n_init``) is bounded by that capacity.
 
-Behaviour at the FMI boundary (documented in README.md, "FMU interfaces", and the FMU's
+Behaviour at the FMI boundary (documented in ``docs/interface.md`` and the FMU's
 ``documentation/index.html``):
 
 - a ``doStep`` of one ``sample_period`` is one sample
@@ -98,7 +98,9 @@ def _parameter_rows(n_max: int) -> list:
         text = p.description
         if p.unit in ("sample", "sigma", "V^2"):
             text += f" [{p.unit}]"
-        if typ != "Boolean":
+        if p.name in ("n_max", "n_init"):
+            text += f"; allowed [{p.min}, {hi}] (build capacity {n_max})"
+        elif typ != "Boolean":
             text += f"; allowed {p.range_text()}"
         if typ == "Real":
             default = float(default)
