@@ -32,6 +32,18 @@ def _bits(a) -> np.ndarray:
     return np.asarray(a, dtype=np.float64).view(np.uint64)
 
 
+def _same(a, b) -> bool:
+    """Nested states (dicts, lists, arrays, scalars) equal bit for bit."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, z) for x, z in zip(a, b))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    return type(a) is type(b) and (a == b or (a != a and b != b))
+
+
 def _warm_controller(n: int = 900) -> tuple:
     """A controller (defaults) after a +X move and stop in closed loop with the mid plant."""
     sac = SupervisoryAdaptiveController()
@@ -63,7 +75,7 @@ def test_step_held_of_one_sample_is_step_bit_for_bit():
             assert np.array_equal(_bits(ra[key]), _bits(rb[key])), (k, key)
         y = float(plant.step(u, H).y)
         u = ra["u"]
-    assert ra["mode"] == 1 and a.get_state()["t"] == b.get_state()["t"] == 499
+    assert ra["mode"] == 1 and _same(a.get_state(), b.get_state())
 
 
 def test_held_samples_estimate_nothing_and_give_the_smoothed_reference():
@@ -92,7 +104,7 @@ def test_held_samples_estimate_nothing_and_give_the_smoothed_reference():
         assert sac.measurement_stuck
     # nothing was estimated: identifier (factorisation, losses) and mean untouched
     after = sac.ident.get_state()
-    for key in ("t", "S", "C", "losses"):
+    for key in ("t", "S", "C", "losses", "phi"):
         assert np.array_equal(np.asarray(after[key]), np.asarray(ident_before[key])), key
     assert sac.mean.get_state() == mean_before
 
@@ -128,9 +140,7 @@ def test_step_held_rejects_a_bad_number_of_samples_without_state_change(bad):
         sac.step_held(y, 0.0, 0, bad)
     with pytest.raises(ValueError, match="finite"):
         sac.step_held(float("nan"), 0.0, 0, 3)
-    after = sac.get_state()
-    assert after["t"] == before["t"] and not sac.measurement_stuck
-    assert np.array_equal(after["yh"], before["yh"])
+    assert _same(sac.get_state(), before) and not sac.measurement_stuck
 
 
 # ------------------------------------------------------------------ the FMU
