@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
+from plant_models import PRESETS, PlantParameters
 from scenarios.cosim import FmuInstance, open_loop as run_open_loop
 from scenarios.metrics import EVENT_NAMES, event_metrics
 from scenarios.motion import MotionProgram
@@ -96,40 +97,69 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/open-loop"), short:
                                 for p, d in spectra)
     np.savetxt(out / "spectra.csv", np.column_stack(cols), delimiter=",", header=header, comments="")
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    # the nominal plant's marks: first arm mode when retracted (above the filter), filter cutoff
+    nominal = PlantParameters()
+    f_retracted = nominal.arm_mode_frequencies(PRESETS["retracted"])[0]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
     for preset in ("retracted", "extended"):
         f, p = spectra[(preset, "+X")]
-        axes[0].semilogy(f, p, label=f"{preset}, +X")
+        axes[0].semilogy(f, p, lw=0.9, label=f"{preset}, +X")
     axes[0].set_title("Fig. 3: arm extension (+X travel)")
-    for d in ("+X", "-X"):
+    for d, ls in (("+X", "-"), ("-X", "--")):
         f, p = spectra[("extended", d)]
-        axes[1].semilogy(f, p, label=f"extended, {d}")
+        axes[1].semilogy(f, p, lw=0.9, ls=ls, label=f"extended, {d}")
     axes[1].set_title("Fig. 4: direction of travel (extended)")
     for ax in axes:
-        for fp in PAPER_PEAKS_HZ:
-            ax.axvline(fp, color="0.8", lw=0.8, zorder=0)
-        ax.set_xlim(0, 60)
+        for i, fp in enumerate(PAPER_PEAKS_HZ):
+            ax.axvline(fp, color="0.75", lw=0.8, zorder=0,
+                       label="peaks of the paper's Figs. 3-4: " + ", ".join(
+                           f"{x:g}" for x in PAPER_PEAKS_HZ) + " Hz" if i == 0 else None)
+        ax.axvline(nominal.filter_cutoff, color="0.4", lw=0.8, ls="--", zorder=0,
+                   label=f"anti-aliasing filter cutoff {nominal.filter_cutoff:g} Hz")
+        ax.axvline(f_retracted, color="0.4", lw=0.8, ls=":", zorder=0,
+                   label=f"retracted arm's first mode {f_retracted:.1f} Hz")
+        ax.set_xlim(0, fs / 2)          # up to the Nyquist frequency
         ax.set_xlabel("frequency (Hz)")
         ax.set_ylabel("PSD of y (V²/Hz)")
-        ax.legend()
-    fig.tight_layout()
+    # one legend for both panels, below them (the spectra fill the panels)
+    handles, labels = [], []
+    for ax in axes:
+        for hnd, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(hnd)
+                labels.append(lab)
+    marks = ("peaks", "anti-aliasing", "retracted arm")
+    order = sorted(range(len(labels)), key=lambda i: labels[i].startswith(marks))
+    fig.legend([handles[i] for i in order], [labels[i] for i in order], loc="lower center",
+               ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     fig.savefig(out / "spectra.png", dpi=110)
     plt.close(fig)
 
-    fig, axes = plt.subplots(2, 4, figsize=(15, 6), sharex=True)
+    # the arm barely loads the servo, so the three velocity traces coincide: distinct
+    # line styles and widths keep each visible, and the largest difference is written above
+    styles = {"retracted": dict(lw=2.6, ls="-", alpha=0.55), "mid": dict(lw=1.4, ls="--"),
+              "extended": dict(lw=1.0, ls=":")}
+    fig, axes = plt.subplots(2, 4, figsize=(15, 6.4), sharex=True)
     for j, name in enumerate(EVENT_NAMES):
         k0 = ev[name]
         sl = slice(k0, min(k0 + 400, len(program.u_ref)))
+        vel = {}
         for preset, r in runs.items():
             t = r["t"][sl] - r["t"][k0]
             axes[0, j].plot(t, r["y"][sl], lw=0.8, label=preset)
-            axes[1, j].plot(t, r["velocity"][sl], lw=0.8, label=preset)
+            axes[1, j].plot(t, r["velocity"][sl], label=preset, **styles.get(preset, {}))
+            vel[preset] = r["velocity"][sl]
+        spread = np.max(np.ptp(np.vstack(list(vel.values())), axis=0))
+        axes[1, j].set_title(f"velocity: the presets differ by at most {spread:.1g} m/s",
+                             fontsize=8)
         axes[0, j].set_title(name)
         axes[1, j].set_xlabel("time after event (s)")
     axes[0, 0].set_ylabel("y (V)")
     axes[1, 0].set_ylabel("velocity (m/s)")
-    axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
+    handles, labels = axes[1, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(out / "step_responses.png", dpi=110)
     plt.close(fig)
 
