@@ -37,6 +37,7 @@ from typing import Any, Mapping, Optional
 from pythonfmu.enums import Fmi2Status
 
 from fmu_src.fmi_base import FmuSpec, ThinSlave, VarSpec
+from fmu_src.validation import check_integer, check_real
 
 #: Project packages bundled in the controller FMU.
 PACKAGES = ("controller",)
@@ -99,7 +100,9 @@ def _parameter_rows(n_max: int) -> list:
         if p.unit in ("sample", "sigma", "V^2"):
             text += f" [{p.unit}]"
         if p.name in ("n_max", "n_init"):
-            text += f"; allowed [{p.min}, {hi}] (build capacity {n_max})"
+            # the declared range, not the controller's N_MAX_LIMIT
+            text += (f"; allowed [{p.min}, {hi}] (the FMU's build capacity; "
+                     "`sac-fmu build --n-max N` builds another)")
         elif typ != "Boolean":
             text += f"; allowed {p.range_text()}"
         if typ == "Real":
@@ -228,12 +231,8 @@ class SacControllerSlave(ThinSlave):
         if type(value) is float and var.type == "Real":
             return value
         if var.type == "Integer":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise TypeError(f"{var.name} must be an integer, got {value!r}")
-            return int(value)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f"{var.name} must be a real number, got {value!r}")
-        return float(value)
+            return check_integer(var.name, value)
+        return check_real(var.name, value, finite=False)
 
     def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> Optional[Mapping]:
         y = inputs["y"]
