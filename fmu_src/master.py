@@ -314,32 +314,47 @@ class FmuInstance:
 
 
 def progress(iterable: Iterable, total: int, label: str, enabled: bool = True,
-             stream=sys.stderr, width: int = 30) -> Iterable:
-    """A dependency-free text progress bar (updated about every 2%).
+             stream=sys.stderr, width: int = 30, every: float = 10.0) -> Iterable:
+    """A dependency-free text progress report: items done, elapsed and remaining time.
 
-    On a terminal the bar is redrawn in place; into a file or pipe (CI logs)
-    only quarter marks are written, one line each.
+    On a terminal a bar is redrawn in place (about every 2%); into a file or
+    pipe (CI logs) one line is written at the start, at every tenth of the
+    items and at least every ``every`` seconds, e.g.
+    ``forgetting: 6/18 (33%), 41 s elapsed, about 82 s left``.
     """
     if not enabled or total <= 0:
         yield from iterable
         return
+    clock = time.perf_counter
+    t0 = clock()
+
+    def status(done: int) -> str:
+        el = clock() - t0
+        left = f", about {el * (total - done) / done:.0f} s left" if 0 < done < total else ""
+        return f"{done}/{total} ({100 * done / total:.0f}%), {el:.0f} s elapsed{left}"
+
     tty = bool(getattr(stream, "isatty", lambda: False)())
     if not tty:
-        marks = {max(0, (total * q) // 4 - 1) for q in (1, 2, 3, 4)}
+        stream.write(f"{label}: {total} to do\n")
+        stream.flush()
+        marks = {max(1, (total * q) // 10) for q in range(1, 11)}
+        last = t0
         for i, item in enumerate(iterable):
             yield item
-            if i in marks:
-                stream.write(f"{label}: {100 * (i + 1) / total:5.1f}%\n")
+            now = clock()
+            if i + 1 in marks or now - last >= every:
+                last = now
+                stream.write(f"{label}: {status(i + 1)}\n")
                 stream.flush()
         return
     step = max(1, total // 50)
     for i, item in enumerate(iterable):
-        if i % step == 0 or i == total - 1:
+        yield item
+        if (i + 1) % step == 0 or i == total - 1:
             done = (i + 1) / total
             bar = "#" * int(width * done)
-            stream.write(f"\r{label} [{bar:<{width}}] {100 * done:5.1f}%")
+            stream.write(f"\r{label} [{bar:<{width}}] {status(i + 1)}   ")
             stream.flush()
-        yield item
     stream.write("\n")
     stream.flush()
 

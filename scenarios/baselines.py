@@ -177,19 +177,20 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short:
         return float(np.mean([metrics[ctrl][preset][e]["J_improvement"] for e in EVENT_NAMES]))
 
     # figure: mean J improvement per controller and preset (clipped at -100 %)
-    fig, ax = plt.subplots(figsize=(10, 4))
+    fig, ax = plt.subplots(figsize=(12, 4))
     presets = list(cosim.PLANT_FMUS)
     width = 0.8 / len(CONTROLLERS)
     for i, ctrl in enumerate(CONTROLLERS):
         vals = [max(-1.0, mean_j(ctrl, p)) for p in presets]
         ax.bar(np.arange(len(presets)) + (i - (len(CONTROLLERS) - 1) / 2) * width,
                [100 * v for v in vals], width, label=ctrl)
-    ax.axhline(80, color="0.5", lw=0.8, ls="--")
+    ax.axhline(80, color="0.5", lw=0.8, ls="--", label="target: 80% mean J improvement")
     ax.axhline(0, color="k", lw=0.6)
     ax.set_xticks(np.arange(len(presets)), presets)
     ax.set_ylabel("mean J improvement (%), clipped at -100")
     ax.set_ylim(-105, 100)
-    ax.legend(fontsize=8, ncol=3, loc="lower center")
+    # beside the axes: the bars fill the panel from -100 to 100 %
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
     fig.tight_layout()
     fig.savefig(out / "baselines.png", dpi=100)
     plt.close(fig)

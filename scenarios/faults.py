@@ -421,7 +421,9 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         cols[f"mode_{key}"] = r["mode"].astype(int)
     cosim.write_csv(out / "timeseries.csv", cols)
 
-    fig, axes = plt.subplots(2 * len(faults), 1, figsize=(13, 3.0 * len(faults)), sharex=True)
+    # legends beside the panels, never on the data
+    side = dict(fontsize=7, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
+    fig, axes = plt.subplots(2 * len(faults), 1, figsize=(15, 3.0 * len(faults)), sharex=True)
     for i, f in enumerate(faults):
         r = runs[f.name]
         ref = refs[f.value if f.kind == "arm" else 1.0]
@@ -433,14 +435,14 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bo
         ax.axvspan(f.start, max(f.end, f.start + 2 * h), color="C1", alpha=0.25, label="fault")
         ax.axvline(f.end + RECOVERY_TIME, color="k", lw=0.6, ls=":", label="fault end + 2 s")
         ax.set_ylabel(f"{f.name}\ny (V)")
-        ax.legend(fontsize=7, loc="upper right", ncol=4)
+        ax.legend(**side)
         ax = axes[2 * i + 1]
         ax.plot(t, ref["u"], color="0.6", lw=0.6, label="u reference")
         ax.plot(t, r["u_controller"], color="C2", lw=0.6, label="u controller")
         ax.plot(t, r["u"], color="C3", lw=0.5, ls="--", label="u applied")
         ax.axvspan(f.start, max(f.end, f.start + 2 * h), color="C1", alpha=0.25)
         ax.set_ylabel("u (V)")
-        ax.legend(fontsize=7, loc="upper right", ncol=3)
+        ax.legend(**side)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(out / "faults.png", dpi=80)

@@ -163,16 +163,16 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/forgetting"), short
          "presets": list(presets), "forgetting_factors": list(factors),
          "table": _json_safe(best)}, indent=2, allow_nan=False))
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(8.5, 4))
     for b in best:
         fs = sorted(float(f) for f in b["by_forgetting"])
         ax.plot(fs, [100 * b["by_forgetting"][repr(f)]["J_improvement_mean"] for f in fs], "o-",
                 label=f"{b['speed_V']:g} V")
-    ax.axvline(default_f, color="0.7", lw=0.8, ls="--")
+    ax.axvline(default_f, color="0.7", lw=0.8, ls="--", label=f"default {default_f:g}")
     ax.set_xlabel("forgetting factor")
     ax.set_ylabel("mean J improvement (%)")
     ax.set_title("J improvement against forgetting factor and travel speed")
-    ax.legend(title="travel speed")
+    ax.legend(title="travel speed", loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(out / "forgetting.png", dpi=100)
     plt.close(fig)

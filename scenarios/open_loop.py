@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-from fmu_src.master import FmuInstance, open_loop as run_open_loop
+from fmu_src.master import FmuInstance, open_loop as run_open_loop, progress
 from plant_models import PRESETS, PlantParameters
 from scenarios.metrics import EVENT_NAMES, event_metrics
 from scenarios.motion import MotionProgram
@@ -50,7 +50,7 @@ def _peaks(f: np.ndarray, pxx: np.ndarray, prominence_db: float = 3.0) -> list[f
 
 
 def run(dist: Path = Path("dist"), out: Path = Path("results/open-loop"), short: bool = False,
-        seed: int = 0) -> str:
+        seed: int = 0, show_progress: bool = True) -> str:
     """Run the open-loop scenario and write its results.
 
     Parameters
@@ -63,6 +63,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/open-loop"), short:
         Shorter moves (for tests).
     seed : int
         Plant noise seed.
+    show_progress : bool
+        Progress (one line per preset run) on stderr.
 
     Returns
     -------
@@ -78,7 +80,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/open-loop"), short:
     h = program.sample_period
     fs = 1.0 / h
     runs = {}
-    for preset, fname in PRESET_FMUS.items():
+    for preset, fname in progress(PRESET_FMUS.items(), len(PRESET_FMUS), "open-loop",
+                                  enabled=show_progress):
         with FmuInstance(dist / fname, f"plant_{preset}", {"seed": seed}) as plant:
             runs[preset] = run_open_loop(plant, program.u_ref, h)
         r = runs[preset]

@@ -191,7 +191,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
         cosim.write_csv(out / f"timeseries_{case}.csv", cols)
 
     t = np.arange(len(prog.u_ref)) * h
-    fig, axes = plt.subplots(len(CASES), len(PARAMETER_SETS), figsize=(13, 6), sharex=True,
+    fig, axes = plt.subplots(len(CASES), len(PARAMETER_SETS), figsize=(15, 6), sharex=True,
                              squeeze=False)
     for i, case in enumerate(CASES):
         for j, pset in enumerate(PARAMETER_SETS):
@@ -199,15 +199,22 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
             c = runs[case][pset]
             ax.step(t, c["order_test"], where="post", lw=0.6, color="0.6", label="order_test (F-test)")
             ax.step(t, c["order"], where="post", lw=1.4, color="C0", label="order in use")
-            for e in EVENT_NAMES:
-                ax.axvline(events[e] * h, color="0.85", lw=0.8, zorder=0)
+            for k, e in enumerate(EVENT_NAMES):
+                ax.axvline(events[e] * h, color="0.85", lw=0.8, zorder=0,
+                           label="move events" if k == 0 else None)
             ax.set_title(f"Fig. 5: {case}, {pset}")
             ax.set_ylabel("order")
+            handles, labels = ax.get_legend_handles_labels()
             if case == "z-move":
                 ax2 = ax.twinx()
-                ax2.plot(t, arm, color="C2", lw=0.8)
+                ax2.plot(t, arm, color="C2", lw=0.8, label="arm_extension (right axis)")
                 ax2.set_ylabel("arm_extension", color="C2")
-    axes[0, 0].legend(fontsize=7)
+                h2, l2 = ax2.get_legend_handles_labels()
+                handles, labels = handles + h2, labels + l2
+            if j == len(PARAMETER_SETS) - 1:
+                # beside the right-hand panel of each row (past its right axis), off the data
+                ax.legend(handles, labels, fontsize=7, loc="upper left",
+                          bbox_to_anchor=(1.09 if case == "z-move" else 1.02, 1.0), frameon=False)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.tight_layout()

@@ -218,12 +218,14 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/reversal"), short: 
     cosim.write_csv(out / "reversals.csv", rv_cols)
 
     t = without["t"]
-    fig, axes = plt.subplots(2 + 2 * len(runs), 1, figsize=(14, 11), sharex=True)
+    # legends beside the panels, never on the data
+    side = dict(fontsize=7, loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
+    fig, axes = plt.subplots(2 + 2 * len(runs), 1, figsize=(16, 11), sharex=True)
     axes[0].plot(t, without["y"], color="0.6", lw=0.6, label="without control")
     for p, col in zip(runs, ("C0", "C3")):
         axes[0].plot(t, runs[p]["y"], color=col, lw=0.6, label=p)
     axes[0].set_ylabel("y (V)")
-    axes[0].legend(fontsize=7, loc="upper right")
+    axes[0].legend(**side)
     axes[1].step(t, prog.direction, where="post", color="k", lw=0.8)
     axes[1].set_ylabel("direction")
     for i, (p, r) in enumerate(runs.items()):
@@ -236,14 +238,14 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/reversal"), short: 
                 label="abrupt_change (Kalman reset)")
         ax.set_ylim(-0.1, 1.3)
         ax.set_ylabel(f"{p}\nsupervisor")
-        ax.legend(fontsize=7, loc="upper right", ncol=3)
+        ax.legend(**side)
         ax = axes[3 + 2 * i]
         ax.plot(t, r["variance_ratio"], lw=0.6, label="variance_ratio f")
         ax.plot(t, r["cusum_high"], lw=0.6, label="cusum_high")
         ax.plot(t, r["cusum_low"], lw=0.6, label="cusum_low")
         ax.set_yscale("symlog")
         ax.set_ylabel(f"{p}\nstatistics")
-        ax.legend(fontsize=7, loc="upper right", ncol=3)
+        ax.legend(**side)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(out / "timeline.png", dpi=90)
@@ -252,7 +254,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/reversal"), short: 
     def cycle_j(m: dict, key: str) -> list[float]:
         return [sum(m[f"c{c + 1} {e}"][key] for e in EVENT_NAMES) for c in range(cycles)]
 
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = plt.subplots(figsize=(9.5, 3.5))
     x = np.arange(1, cycles + 1)
     ax.bar(x - 0.27, cycle_j(metrics["default"], "J_without"), 0.27, color="0.6",
            label="without control")
@@ -261,7 +263,8 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/reversal"), short: 
     ax.set_xlabel("cycle")
     ax.set_ylabel("J summed over the 4 events (V²)")
     ax.set_yscale("log")
-    ax.legend(fontsize=8)
+    ax.set_xticks(x)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(out / "j_per_cycle.png", dpi=100)
     plt.close(fig)

@@ -341,9 +341,12 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
         t = r["without"]["t"][sl]
         for j, pset in enumerate(PARAMETER_SETS):
             ax = axes[i, j]
-            ax.plot(t, r["without"]["y"][sl], lw=0.7, color="0.6", label="without control")
-            ax.plot(t, r[pset]["y"][sl], lw=0.7, color=colours[pset],
+            # the uncontrolled trace on top, thin and dark: where control changes little
+            # the controlled trace would otherwise hide it
+            ax.plot(t, r[pset]["y"][sl], lw=1.1, color=colours[pset], zorder=2,
                     label=f"with control ({pset})")
+            ax.plot(t, r["without"]["y"][sl], lw=0.45, color="k", alpha=0.75, zorder=3,
+                    label="without control")
             ax.set_ylabel(f"{preset}\ny (V)" if j == 0 else "y (V)")
             if i == 0:
                 ax.set_title(f"Fig. 8: vibration y, {pset} parameters")
@@ -353,14 +356,21 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
             ax.plot(t, r[pset]["u"][sl], lw=0.7, color=colours[pset], label=f"u ({pset})")
         ax.set_ylabel("u (V)")
         for a in axes[i]:
-            for e in EVENT_NAMES:
-                a.axvline(events[e] * h, color="0.85", lw=0.8, zorder=0)
+            for k, e in enumerate(EVENT_NAMES):
+                a.axvline(events[e] * h, color="0.85", lw=0.8, zorder=0,
+                          label="move events" if k == 0 else None)
     axes[0, -1].set_title("command u")
+    # one legend below the panels (the traces fill them)
+    handles, labels = [], []
     for a in axes[0]:
-        a.legend(fontsize=7, loc="upper right")
+        for hnd, lab in zip(*a.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(hnd)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
     for a in axes[-1]:
         a.set_xlabel("time (s)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     fig.savefig(out / "fig8.png", dpi=100)
     plt.close(fig)
 
@@ -376,11 +386,12 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bo
     fig, axes = plt.subplots(1, len(runs), figsize=(5 * len(runs), 3.8), sharey=True)
     for ax, preset in zip(axes, runs):
         f = spectra["f_Hz"]
-        ax.semilogy(f, spectra[f"psd_{preset}_without_V2_per_Hz"], color="0.55", lw=0.9,
-                    label="without control")
         for pset, col in zip(PARAMETER_SETS, ("C0", "C3")):
-            ax.semilogy(f, spectra[f"psd_{preset}_{pset}_V2_per_Hz"], color=col, lw=0.9,
+            ax.semilogy(f, spectra[f"psd_{preset}_{pset}_V2_per_Hz"], color=col, lw=1.3,
                         label=f"with control ({pset})")
+        # on top, thin and dashed: visible where a controlled spectrum follows it
+        ax.semilogy(f, spectra[f"psd_{preset}_without_V2_per_Hz"], color="k", lw=0.7,
+                    ls="--", zorder=3, label="without control")
         ax.set_xlim(0, 80)
         ax.set_title(f"Fig. 9: {preset}")
         ax.set_xlabel("frequency (Hz)")
