@@ -7,16 +7,17 @@ In one run, side by side (rounds alternate the order A/B, B/A):
    the multi-sample step): ``setReal(y, u_ref)`` + ``setInteger(direction)``
    + ``doStep(h = sample period)`` + ``getReal(u)`` per sample with fmpy's
    ``FMU2Slave``, fed with the closed-loop ``y`` of the Python run, as item
-   3 of ``benchmarks/bench_speed.py``;
+   3 of ``benchmarks/bench_speed.py``: median wall time per call and the
+   calling thread's CPU time per call (less sensitive to the load);
 2. **closed loop** of both FMUs under the fmpy master
    (``bench_speed.bench_closed_loop``: this checkout's master with each
    build's FMUs), wall µs per sample;
 3. **steps of m sample periods** (this checkout only; m = 2, 4, 8): the same
    calls with ``doStep(h = m periods)``, µs per step and per sample.
 
-Figures are medians over the rounds of the per-call median (1, 3) or of the
-per-sample wall time (2). Nothing here is a test; the load average is
-printed beside the figures.
+Figures are medians over the rounds (each round's figures are printed as
+it ends). Nothing here is a test; the load average is printed beside the
+figures.
 
 Usage::
 
@@ -56,8 +57,9 @@ def build(checkout: Path, out: Path) -> Path:
     return out
 
 
-def bench_held(dist: Path, prog, ys: np.ndarray, m: int) -> np.ndarray:
-    """Per-call µs of set + doStep(m periods) + get (inputs of every m-th sample)."""
+def bench_held(dist: Path, prog, ys: np.ndarray, m: int) -> tuple[np.ndarray, float]:
+    """Per-call wall µs of set + doStep(m periods) + get (inputs of every m-th sample),
+    and the calling thread's CPU µs per call over the run."""
     f, vr, unzip = bs._fmpy_slave(dist / cosim.CONTROLLER_FMU, f"bench_m{m}",
                                   bs.controller_parameters(N_MAX).as_dict())
     vin, vd, vu = [vr["y"], vr["u_ref"]], [vr["direction"]], [vr["u"]]
@@ -68,6 +70,7 @@ def bench_held(dist: Path, prog, ys: np.ndarray, m: int) -> np.ndarray:
     clock = time.perf_counter_ns
     setReal, setInteger, doStep, getReal = f.setReal, f.setInteger, f.doStep, f.getReal
     h = m * H
+    c0 = time.thread_time()
     for k in range(n):
         j = k * m
         t0 = clock()
@@ -76,8 +79,9 @@ def bench_held(dist: Path, prog, ys: np.ndarray, m: int) -> np.ndarray:
         doStep(k * h, h)
         getReal(vu)
         dt[k] = clock() - t0
+    cpu = (time.thread_time() - c0) / n * 1e6
     bs._close(f, unzip)
-    return dt * 1e-3
+    return dt * 1e-3, cpu
 
 
 def main() -> None:
@@ -90,31 +94,45 @@ def main() -> None:
     dists = {"this": build(ROOT, tmp / "this"), "base": build(args.base.resolve(), tmp / "base")}
     prog = bs.program()
     ys = bs.python_closed_loop(N_MAX, prog)["y"]
-    one = {k: [] for k in dists}
-    loop = {k: [] for k in dists}
-    held = {m: [] for m in (2, 4, 8)}
+    # per side: one-sample controller FMU (median wall per call, CPU per call),
+    # closed loop (wall and CPU per sample)
+    rows = {k: {"one_wall": [], "one_cpu": [], "loop_wall": [], "loop_cpu": []} for k in dists}
+    held = {m: {"wall": [], "cpu": []} for m in (2, 4, 8)}
     for r in range(args.rounds):
         order = list(dists) if r % 2 == 0 else list(dists)[::-1]
         for key in order:
-            one[key].append(float(np.median(bs.bench_controller_fmu(dists[key], N_MAX, prog, ys))))
-            loop[key].append(bs.bench_closed_loop(dists[key], N_MAX, prog)[0])
+            wall, cpu = bench_held(dists[key], prog, ys, 1)
+            rows[key]["one_wall"].append(float(np.median(wall)))
+            rows[key]["one_cpu"].append(cpu)
+            lw, lc, _, _ = bs.bench_closed_loop(dists[key], N_MAX, prog)
+            rows[key]["loop_wall"].append(lw)
+            rows[key]["loop_cpu"].append(lc)
         for m in held:
-            held[m].append(float(np.median(bench_held(dists["this"], prog, ys, m))))
+            wall, cpu = bench_held(dists["this"], prog, ys, m)
+            held[m]["wall"].append(float(np.median(wall)))
+            held[m]["cpu"].append(cpu)
+        print(f"round {r + 1}: " + "; ".join(
+            f"{k} one {rows[k]['one_wall'][-1]:.1f}/{rows[k]['one_cpu'][-1]:.1f}, loop "
+            f"{rows[k]['loop_wall'][-1]:.1f}/{rows[k]['loop_cpu'][-1]:.1f}" for k in dists)
+            + "  (wall/CPU us)", flush=True)
     load1 = os.getloadavg()
     med = lambda v: float(np.median(v))  # noqa: E731
-    print(f"n_max {N_MAX}, {len(prog.u_ref)} samples, {args.rounds} rounds, "
-          f"load {load0[0]:.2f} -> {load1[0]:.2f}")
+    print(f"\nn_max {N_MAX}, {len(prog.u_ref)} samples, {args.rounds} rounds, "
+          f"load {load0[0]:.2f} -> {load1[0]:.2f}; medians over the rounds")
     print("| | base | this | this / base |")
     print("| --- | --- | --- | --- |")
-    for name, d in (("controller FMU, one-sample doStep (median us per call)", one),
-                    ("closed loop, both FMUs (us per sample)", loop)):
-        print(f"| {name} | {med(d['base']):.1f} | {med(d['this']):.1f} | "
-              f"{med(d['this']) / med(d['base']):.3f} |")
-    print("\n| step of m periods | us per step (median) | us per sample |")
-    print("| --- | --- | --- |")
-    print(f"| m = 1 | {med(one['this']):.1f} | {med(one['this']):.1f} |")
+    for name, key in (("controller FMU, one-sample step: median wall us per call", "one_wall"),
+                      ("controller FMU, one-sample step: CPU us per call", "one_cpu"),
+                      ("closed loop, both FMUs: wall us per sample", "loop_wall"),
+                      ("closed loop, both FMUs: CPU us per sample", "loop_cpu")):
+        b, t = med(rows["base"][key]), med(rows["this"][key])
+        print(f"| {name} | {b:.1f} | {t:.1f} | {t / b:.3f} |")
+    print("\n| step of m periods (this) | median wall us per step | CPU us per step | CPU us per sample |")
+    print("| --- | --- | --- | --- |")
+    print(f"| m = 1 | {med(rows['this']['one_wall']):.1f} | {med(rows['this']['one_cpu']):.1f} | "
+          f"{med(rows['this']['one_cpu']):.1f} |")
     for m, v in held.items():
-        print(f"| m = {m} | {med(v):.1f} | {med(v) / m:.1f} |")
+        print(f"| m = {m} | {med(v['wall']):.1f} | {med(v['cpu']):.1f} | {med(v['cpu']) / m:.1f} |")
 
 
 if __name__ == "__main__":
