@@ -62,7 +62,6 @@ modified: an output kept from an earlier step stays valid.
 from __future__ import annotations
 
 import copy
-import math
 from typing import Any
 
 import numpy as np
@@ -73,6 +72,7 @@ from controller.model import ModelInUse
 from controller.parameters import ControllerParameters
 from controller.part import Part
 from controller.predictive import KalmanFilter
+from controller.validation import check_sample
 from controller.supervision import (ChangeDetection, DirectionMemory, MeanStepDetector,
                                     MeasurementMean, MoveEvents, ReferenceRule, StuckMonitor,
                                     TransientSupervisor)
@@ -90,25 +90,6 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 
 # 4: the state is {part name: part state} (controller.part.Part)
 _STATE_VERSION = "SupervisoryAdaptiveController-state-4"
-
-
-def _sample(y: Any, u_ref: Any, direction: Any) -> tuple[float, float, int]:
-    """One sample's inputs checked and converted; ValueError naming the bad value."""
-    try:
-        yf = float(y)
-        uf = float(u_ref)
-    except (TypeError, ValueError):
-        raise ValueError(f"y and u_ref must be finite real numbers, got y={y!r}, "
-                         f"u_ref={u_ref!r}") from None
-    if not (math.isfinite(yf) and math.isfinite(uf)):
-        raise ValueError(f"y and u_ref must be finite, got y={y!r}, u_ref={u_ref!r}")
-    try:
-        bad_dir = isinstance(direction, bool) or direction not in (-1, 0, 1)
-    except TypeError:   # e.g. an array
-        bad_dir = True
-    if bad_dir:
-        raise ValueError(f"direction must be -1, 0 or 1, got {direction!r}")
-    return yf, uf, int(direction)
 
 
 class SupervisoryAdaptiveController:
@@ -189,7 +170,7 @@ class SupervisoryAdaptiveController:
         """
         # everything is checked before the state is touched (the FMU adapter skips a
         # bad sample on ValueError and relies on the state being unchanged)
-        y, u_ref, direction = _sample(y, u_ref, direction)
+        y, u_ref, direction = check_sample(y, u_ref, direction)
         p = self.params
         hist, est, model, tr = self.history, self.estimator, self.model, self.transient
         hist.t += 1
@@ -224,10 +205,11 @@ class SupervisoryAdaptiveController:
         if since == 0 and self.mean_step.enabled:
             est.mark_event()
         in_window, estimate = self.identifiability.update(est.ident, model.order, since, stuck)
-        est.gate(estimate)
+        if estimate != est.estimating:
+            est.gate(estimate)
 
         # 4b. residual of the highest order (a priori) and the change tests (12)-(14)
-        res = float(est.ident.residual)
+        res = est.ident.residual
         if self.change.update(res, est.estimating) and tr.mode == 1:
             abrupt = True
         if jump:
@@ -264,12 +246,11 @@ class SupervisoryAdaptiveController:
             u_c = tr.limit(law.control(kf.x, u_s))
         u = min(max(u_s + u_c, p.u_min), p.u_max)
         u_c = u - u_s
-        tr.check_divergence()
 
-        # 7. two-step prediction yhat(t+2|t) with u(t+1) = u(t); transient end test
+        # 7. two-step prediction yhat(t+2|t) with u(t+1) = u(t); divergence and the
+        #    transient end test
         y2 = kf.two_step(u)
-        tr.observe(yc, y2)
-        tr.update(stuck, model)
+        tr.update(stuck, model, yc, y2)
 
         # 8. estimation with the applied input (du with increment_model), order rule
         w = u - hist.u_prev if p.increment_model else u
@@ -285,10 +266,9 @@ class SupervisoryAdaptiveController:
             "a": model.a, "b": model.b, "loss": sel.window_losses,
             "residual": res, "y_pred2": y2 + noise_mean, "noise_mean": noise_mean,
             "identifiable": bool(self.identifiability.identifiable),
-            "estimating": bool(est.estimating), "abrupt_change": bool(abrupt),
-            "variance_ratio": float(change.variance.statistic),
-            "cusum_high": float(change.cusum.high), "cusum_low": float(change.cusum.low),
-            "mode": int(tr.mode),
+            "estimating": est.estimating, "abrupt_change": abrupt,
+            "variance_ratio": change.variance.statistic,
+            "cusum_high": change.cusum.high, "cusum_low": change.cusum.low, "mode": tr.mode,
         }
 
     def step_held(self, y: float, u_ref: float, direction: int, samples: int) -> dict[str, Any]:
