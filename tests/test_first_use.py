@@ -78,3 +78,21 @@ def test_progress_in_a_log_reports_count_elapsed_and_remaining():
     stream = io.StringIO()
     assert list(progress(range(3), 3, "quiet", enabled=False, stream=stream)) == [0, 1, 2]
     assert stream.getvalue() == ""
+
+
+def test_nothing_in_the_repository_points_outside_it():
+    skip = {".git", ".venv", "dist", "results", "build", "__pycache__", ".pytest_cache",
+            ".hypothesis"}
+    refs = ("../" + "shared", "/work/" + "shared", "CONTRACT" + ".md", "paper-notes" + ".md",
+            "pythonfmu-notes" + ".md")
+    bad = []
+    for f in ROOT.rglob("*"):
+        rel = f.relative_to(ROOT)
+        if (not f.is_file() or any(p in skip or p.endswith(".egg-info") for p in rel.parts)
+                or f.suffix not in (".py", ".md", ".toml", ".c", ".txt", ".cfg", ".ini", "")):
+            continue
+        if rel.parts[0] == "tests" and f.name in ("test_first_use.py", "test_layers.py"):
+            continue    # these two test for the strings themselves
+        text = f.read_text(encoding="utf-8", errors="replace")
+        bad += [(str(rel), r) for r in refs if r in text]
+    assert not bad, bad
