@@ -64,15 +64,13 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-import numpy as np
-
 from controller.estimation import DataHistory, Estimator, Identifiability, OrderSupervisor
 from controller.identification import DDSIdentifier
 from controller.model import ModelInUse
 from controller.parameters import ControllerParameters
 from controller.part import Part
 from controller.predictive import KalmanFilter
-from controller.validation import check_sample
+from controller.validation import check_int, check_sample
 from controller.supervision import (ChangeDetection, DirectionMemory, MeanStepDetector,
                                     MeasurementMean, MoveEvents, ReferenceRule, StuckMonitor,
                                     TransientSupervisor)
@@ -309,19 +307,18 @@ class SupervisoryAdaptiveController:
 
         Raises
         ------
-        ValueError
-            ``samples`` not a positive integer, or inputs rejected by
+        TypeError, ValueError
+            ``samples`` not an integer >= 1, or inputs rejected by
             :meth:`step` (the state is left unchanged).
         """
-        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-            raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+        samples = check_int("samples", samples, 1)
         if samples == 1:
             return self.step(y, u_ref, direction)
-        y, u_ref, direction = _sample(y, u_ref, direction)   # before any change
+        y, u_ref, direction = check_sample(y, u_ref, direction)   # before any change
         stuck = self.stuck
         stuck.held = True
         try:
-            for _ in range(int(samples)):
+            for _ in range(samples):
                 out = self.step(y, u_ref, direction)
         finally:
             stuck.held = False

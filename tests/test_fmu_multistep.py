@@ -136,7 +136,7 @@ def test_one_sample_steps_resume_after_the_hold_off():
 def test_step_held_rejects_a_bad_number_of_samples_without_state_change(bad):
     sac, _, y, _ = _warm_controller(200)
     before = sac.get_state()
-    with pytest.raises(ValueError, match=r"samples must be an integer >= 1, got"):
+    with pytest.raises((TypeError, ValueError), match=r"samples must be an integer.*, got"):
         sac.step_held(y, 0.0, 0, bad)
     with pytest.raises(ValueError, match="finite"):
         sac.step_held(float("nan"), 0.0, 0, 3)
