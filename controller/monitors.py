@@ -186,12 +186,18 @@ class IdentifiabilityParameters:
     resume_after : int
         Consecutive identifiable samples before estimation resumes, >= 1
         (default 10).
+    min_pivot : float
+        Absolute floor (V^2) on the smallest pivot, >= 0 (default 0): the
+        data are identifiable only if the smallest pivot is at least
+        ``max(min_excitation / info_init, min_pivot)``.  The controller's
+        parameter ``identifiability_threshold``.
     """
 
     info_init: float = 1e6
     min_excitation: float = 100.0
     rcond_min: float = 1e-9
     resume_after: int = 10
+    min_pivot: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "info_init", check_real("info_init", self.info_init, 0.0,
@@ -201,6 +207,7 @@ class IdentifiabilityParameters:
         object.__setattr__(self, "rcond_min", check_real("rcond_min", self.rcond_min, 0.0, 1.0,
                                                          hi_inclusive=False))
         object.__setattr__(self, "resume_after", check_int("resume_after", self.resume_after, 1))
+        object.__setattr__(self, "min_pivot", check_real("min_pivot", self.min_pivot, 0.0))
 
 
 class IdentifiabilityMonitor:
@@ -220,7 +227,8 @@ class IdentifiabilityMonitor:
         elif kwargs:
             raise TypeError("give either params or keyword arguments, not both")
         self.params = params
-        self._floor = params.min_excitation / params.info_init
+        # the floor relative to the prior information 1/info_init, or the absolute one
+        self._floor = max(params.min_excitation / params.info_init, params.min_pivot)
         self._identifiable = False
         self._estimating = True
         self._run = 0

@@ -45,7 +45,12 @@ key                type / shape               meaning
 ``loss``           ndarray (n_max,)           ``loss[i]`` = windowed RSS
                                               ``R_{i+1}(t, N)`` (V^2)
 ``residual``       float (V)                  a-priori residual, order n_max
-``y_pred2``        float (V)                  ``yhat(t+2|t)`` (mean included)
+``y_pred2``        float (V)                  ``yhat(t+2|t)`` from the Kalman
+                                              state (Fig. 7, mean included)
+``y_pred2_arx``    float (V)                  ``yhat(t+2|t)`` from the ARX
+                                              model in use on the measured
+                                              past (Fig. 6, mean included;
+                                              :mod:`controller.forecast`)
 ``noise_mean``     float (V)                  measurement mean (0 if off)
 ``identifiable``   bool                       identifiability holds
 ``estimating``     bool                       estimation running
@@ -81,7 +86,7 @@ __all__ = ["SupervisoryAdaptiveController", "OUTPUT_NAMES", "ARRAY_OUTPUTS"]
 OUTPUT_NAMES: tuple[str, ...] = (
     "u", "u_s", "u_c", "order", "order_test", "a", "b", "loss", "residual",
     "y_pred2", "noise_mean", "identifiable", "estimating", "abrupt_change",
-    "variance_ratio", "cusum_high", "cusum_low", "mode",
+    "variance_ratio", "cusum_high", "cusum_low", "mode", "y_pred2_arx",
 )
 #: Outputs that are arrays of length ``n_max``.
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
@@ -248,6 +253,7 @@ class SupervisoryAdaptiveController:
         # 7. two-step prediction yhat(t+2|t) with u(t+1) = u(t); divergence and the
         #    transient end test
         y2 = kf.two_step(u)
+        y2_arx = model.forecast2(u)   # Fig. 6: the ARX model in use on the measured past
         tr.update(stuck, model, yc, y2)
 
         # 8. estimation with the applied input (du with increment_model), order rule
@@ -267,6 +273,7 @@ class SupervisoryAdaptiveController:
             "estimating": est.estimating, "abrupt_change": abrupt,
             "variance_ratio": change.variance.statistic,
             "cusum_high": change.cusum.high, "cusum_low": change.cusum.low, "mode": tr.mode,
+            "y_pred2_arx": y2_arx + noise_mean,
         }
 
     def step_held(self, y: float, u_ref: float, direction: int, samples: int) -> dict[str, Any]:

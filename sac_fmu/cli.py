@@ -31,6 +31,7 @@ SCENARIOS: dict[str, str] = {
     "reversal": "scenarios.reversal",
     "forgetting": "scenarios.forgetting",
     "faults": "scenarios.faults",
+    "ablation": "scenarios.ablation",
 }
 
 #: Subcommands provided by other modules of this package: module name ->
