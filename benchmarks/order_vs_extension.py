@@ -1,7 +1,8 @@
 """Accepted model order against the arm extension (issue 3, last item).
 
 Run: ``python benchmarks/order_vs_extension.py [--seeds 1 2 3 4]
-[--no-controller] [--no-counterfactuals]``.  Prints Markdown tables.
+[--no-controller] [--no-counterfactuals] [--filters 2:butterworth 4:butterworth ...]
+[--only-filters]``.  Prints Markdown tables.
 
 Input: the motion program's moves as the controller sees them, ``u`` = 1 V for
 1 s, 0 for 1 s, 6 cycles (``tests/test_order.MOVES``), on ``CMMPlant`` with
@@ -28,6 +29,10 @@ sensor bias, at arm extensions 0 (retracted), 0.5 and 1 (extended).
    noise-free move (120 samples after the step) is within the noise.
 4. Counterfactuals (seed 1, n_max 8; the plant parameters *changed* only to
    locate the cause): integer servo delays, 10x less and 10x more noise.
+
+5. The anti-aliasing filter (plant parameters ``filter_order``,
+   ``filter_type``): the gain of each filter at the arm modes and their alias
+   frequencies, and the on-line order of table 1 (n_max 8) for each filter.
 
 Table 0 checks that the measurement noise is white at the sample rate.
 """
@@ -262,12 +267,90 @@ def table_noise() -> str:
     ])
 
 
+def filter_gain_db(order: int, kind: str, f: float, cutoff: float = 50.0) -> float:
+    """Gain [dB] of the plant's anti-aliasing filter at ``f`` [Hz] (its own model)."""
+    import math
+
+    p = plant_models.PlantParameters(filter_order=order, filter_type=kind, filter_cutoff=cutoff,
+                                     arm_mode_participation=(0.0,) * 4,
+                                     drive_mode_participation=0.0)
+    sys_ = plant_models.linear_model(p, disturbances=True)
+    g = abs(sys_.frequency_response([2 * math.pi * f]).frdata[0, 1, 0])
+    return 20 * math.log10(g * plant_models.STANDARD_GRAVITY / p.accelerometer_sensitivity)
+
+
+def table_filters(seeds: list[int], filters: list[tuple[int, str]]) -> str:
+    """Filter gain at the arm modes, and the on-line order (paper settings, n_max 8) per filter."""
+    fs = 1.0 / H
+    lines = [
+        "## 5. Anti-aliasing filter: gain at the arm modes, on-line order (paper settings, n_max 8)",
+        "",
+        "Gain in dB at each arm mode (alias frequency in the 0-200 Hz band in brackets when "
+        "the mode is above the Nyquist frequency 200 Hz).",
+        "",
+        "| filter | extension | arm modes: gain dB |",
+        "| --- | ---: | --- |",
+    ]
+    for order, kind in filters:
+        for e in EXTENSIONS:
+            cells = []
+            for f in plant_params(e).arm_mode_frequencies():
+                alias = abs(f - fs * round(f / fs))
+                extra = f" [{alias:.0f} Hz]" if f > fs / 2 else ""
+                cells.append(f"{f:.1f} Hz: {filter_gain_db(order, kind, f):.1f}{extra}")
+            lines.append(f"| {order} {kind} | {e} | " + ", ".join(cells) + " |")
+    T = len(MOVES)
+    t = np.arange(T)
+    after = t >= 2 * MOVE
+    tr = transient_mask(T)
+    quiet = after & (t % MOVE >= TRANSIENT)
+    lines += [
+        "",
+        "Mean accepted order after the first move: tr = 0-0.4 s after each step, quiet = "
+        "0.4-1 s after a step; per seed, then the range over the seeds.",
+        "",
+        "| filter | extension | " + " | ".join(f"tr, seed {s}" for s in seeds)
+        + " | tr range | all range | quiet range |",
+        "| --- | ---: | " + " | ".join("---:" for _ in seeds) + " | --- | --- | --- |",
+    ]
+    for order, kind in filters:
+        for e in EXTENSIONS:
+            trs, alls, qs = [], [], []
+            for seed in seeds:
+                p = plant_params(e, seed, filter_order=order, filter_type=kind)
+                y = plant_models.simulate(p, MOVES, H)["y"]
+                acc, _ = online_orders(y, 8)
+                trs.append(acc[tr].mean())
+                alls.append(acc[after].mean())
+                qs.append(acc[quiet].mean())
+            lines.append(
+                f"| {order} {kind} | {e} | " + " | ".join(f"{v:.2f}" for v in trs)
+                + f" | {min(trs):.2f}-{max(trs):.2f} | {min(alls):.2f}-{max(alls):.2f} | "
+                f"{min(qs):.2f}-{max(qs):.2f} |")
+    return "\n".join(lines + [""])
+
+
+def _filter(text: str) -> tuple[int, str]:
+    order, _, kind = text.partition(":")
+    return int(order), kind or "butterworth"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--no-controller", action="store_true", help="skip table 2")
     ap.add_argument("--no-counterfactuals", action="store_true", help="skip table 4")
+    ap.add_argument("--filters", type=_filter, nargs="+",
+                    default=[(2, "butterworth"), (4, "butterworth"), (6, "butterworth"),
+                             (4, "bessel")],
+                    help="filters of table 5 as ORDER:TYPE (default: 2, 4, 6 Butterworth, 4 Bessel)")
+    ap.add_argument("--only-filters", action="store_true", help="table 5 only")
     args = ap.parse_args()
+    if args.only_filters:
+        t0 = time.perf_counter()
+        print(table_filters(args.seeds, args.filters))
+        print(f"({time.perf_counter() - t0:.0f} s)")
+        return
     t0 = time.perf_counter()
     parts = [f"# Accepted order against the arm extension ({len(MOVES)} samples, {H * 1e3:g} ms)", ""]
     parts.append(table_noise())
@@ -278,6 +361,7 @@ def main() -> None:
         parts.append(table_controller(args.seeds))
     if not args.no_counterfactuals:
         parts.append(table_counterfactuals())
+    parts.append(table_filters(args.seeds, args.filters))
     parts.append(f"({time.perf_counter() - t0:.0f} s)")
     print("\n".join(parts))
 
