@@ -26,7 +26,7 @@ from typing import Dict
 import numpy as np
 
 from .cmm_plant import CMMPlant, simulate
-from .parameters import PRESETS, PlantParameters
+from .parameters import PARAMETER_SPECS, PRESETS, PlantParameters
 
 H = 0.0025
 N_J = 256
@@ -79,11 +79,11 @@ def step_time(n: int = 40000) -> float:
 
 def main() -> None:
     """Print the characterisation tables."""
-    p = PlantParameters()
-    print("| parameter | default |")
-    print("| --- | --- |")
-    for f in dataclasses.fields(p):
-        print(f"| {f.name} | {getattr(p, f.name)} |")
+    print("| parameter | default | unit | allowed | description |")
+    print("| --- | --- | --- | --- | --- |")
+    for spec in PARAMETER_SPECS:
+        print(f"| {spec.name} | {spec.default} | {spec.unit} | {spec.range_text()} | "
+              f"{spec.description} |")
     print()
     print("| preset | e | L [m] | arm modes [Hz] | drive [Hz] |")
     print("| --- | --- | --- | --- | --- |")

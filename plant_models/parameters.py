@@ -366,13 +366,20 @@ class PlantParameters:
     filter_type : str
         Design of the low-pass, ``"butterworth"`` (maximally flat) or
         ``"bessel"`` (maximally flat group delay, -3 dB at the cut-off),
-        from :mod:`scipy.signal`. Default ``"butterworth"``. The paper gives
-        only "low-pass filter, 50 Hz"; the default 2nd-order Butterworth is a
-        single Sallen-Key stage, the simplest front end of a 1990s
-        charge/ICP amplifier; it passes 200 Hz (the Nyquist frequency at
-        400 Hz) at -24 dB, so arm modes above 150 Hz alias into the band
-        (``benchmarks/order_vs_extension.py`` measures what a steeper filter
-        changes).
+        from :mod:`scipy.signal`. Default ``"butterworth"``.
+        The paper gives only "low-pass filter, 50 Hz" at 400 Hz sampling.
+        The default, a 2nd-order Butterworth (one Sallen-Key stage), is
+        argued from that placement and from the loop it sits in: a cut-off at
+        ``f_s / 8`` is where a low-order filter goes (it needs the two octaves
+        to reach -24 dB at the 200 Hz Nyquist frequency; a designer with a
+        steep filter would put the cut-off near ``f_s / 3`` and keep the
+        band's phase), and the filter is inside the control loop, 1.5x above
+        the highest mode controlled (34.2 Hz), where its phase lag is 61 deg
+        (4th order: 112 deg, 4th-order Bessel 83 deg, 6th order 163 deg).
+        The price: the retracted arm modes (64.6-231 Hz) pass at -6 to -27 dB
+        and 231 Hz aliases to 169 Hz. ``benchmarks/filter_table2.py`` and
+        ``benchmarks/order_vs_extension.py`` (table 5) measure what a steeper
+        filter changes.
     accelerometer_sensitivity : float
         Sensitivity [V/g] of accelerometer and amplifier (paper: PCB 308A2,
         1000 mV/g), with g = 9.80665 m/s^2.
