@@ -133,9 +133,12 @@ class PlantSlave(ThinSlave):
         return self._by_name(model.outputs())
 
     def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> dict:
-        return self._by_name(model.step(inputs["u"], h,
-                                        base_acceleration=inputs["base_acceleration"],
-                                        probe_force=inputs["probe_force"]))
+        ab = inputs["base_acceleration"]
+        fp = inputs["probe_force"]
+        if ab or fp:  # (floats, checked at set time; NaN is refused there)
+            return self._by_name(model.step(inputs["u"], h, base_acceleration=ab,
+                                            probe_force=fp))
+        return self._by_name(model.step(inputs["u"], h))
 
     def _apply_tunable(self, model: Any, name: str, value: Any) -> None:
         if name != "arm_extension":
