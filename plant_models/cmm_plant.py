@@ -357,7 +357,7 @@ def linear_model(params: PlantParameters, direction: int = +1, *,
     The transport delay ``params.servo_delay`` is *not* included (apply it
     separately, e.g. by shifting the input or with ``control.pade``); the
     carriage position (an unobservable integrator) is left out, so the state
-    is ``[v, a_c, q_1, q_1', ..., q_d, q_d', z, z']``.
+    is ``[v, a_c, q_1, q_1', ..., q_d, q_d', z_1, z_1', ..., z_{N/2}, z_{N/2}']``.
 
     Parameters
     ----------
