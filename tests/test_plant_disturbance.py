@@ -186,12 +186,13 @@ def test_bad_disturbance_values_rejected_and_state_unchanged():
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(filter_order=3), "filter_order must be an even integer"),
-    (dict(filter_order=10), "filter_order must be an even integer"),
-    (dict(filter_order=True), "filter_order must be an even integer"),
-    (dict(filter_order=4.0), "filter_order must be an even integer"),
-    (dict(filter_type="chebyshev"), "filter_type must be one of"),
-    (dict(arm_mode_effective_mass=(7.5, 0.0, 0.2, 0.1)), r"arm_mode_effective_mass\[1\]"),
+    (dict(filter_order=3), r"filter_order must be one of \[2, 4, 6, 8\], got 3"),
+    (dict(filter_order=10), r"filter_order must be one of \[2, 4, 6, 8\], got 10"),
+    (dict(filter_order=True), r"filter_order must be an integer in \{2, 4, 6, 8\}, got True"),
+    (dict(filter_order=4.0), r"filter_order must be an integer in \{2, 4, 6, 8\}, got 4.0"),
+    (dict(filter_type="chebyshev"), r"filter_type must be one of \['butterworth', 'bessel'\]"),
+    (dict(arm_mode_effective_mass=(7.5, 0.0, 0.2, 0.1)),
+     r"arm_mode_effective_mass\[2\] must be in \(0, 1000\], got 0.0"),
     (dict(arm_mode_effective_mass=(7.5, 0.2, 0.1)), "must have 4 entries"),
 ])
 def test_bad_filter_and_mass_parameters_rejected(kwargs, match):
