@@ -252,7 +252,8 @@ class IdentifiabilityMonitor:
             raise ValueError(f"pivots must be a non-empty 1-D array, got shape {p.shape}")
         # plain Python floats: a few elements, where numpy's per-call overhead dominates
         vals = p.tolist()
-        if not all(map(math.isfinite, vals)):
+        # a sum is finite only if every term is; the element test only when it is not
+        if not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):
             raise ValueError(f"pivots must be finite, got {p!r}")
         if not positive_definite:
             return False

@@ -214,6 +214,9 @@ def check_sample(y: Any, u_ref: Any, direction: Any) -> tuple[float, float, int]
     ValueError
         Naming the bad value (the controller's state is not touched before).
     """
+    if (type(y) is float and type(u_ref) is float and type(direction) is int
+            and -1 <= direction <= 1 and math.isfinite(y) and math.isfinite(u_ref)):
+        return y, u_ref, direction          # the usual case: plain Python numbers
     try:
         yf = float(y)
         uf = float(u_ref)
