@@ -56,6 +56,7 @@ _SCENARIO_HELP = {
     "reversal": "repeated direction reversals: detection, covariance reset, J per cycle",
     "forgetting": "J improvement against forgetting factor and travel speed",
     "faults": "stuck sensor, bias step, actuator saturation, arm switch mid-run",
+    "ablation": "the paper preset to the defaults, one addition at a time, and leave-one-out",
 }
 
 
