@@ -87,8 +87,46 @@ def _add_build_site_packages():
 
 _add_build_site_packages()
 
-from {tag}_fmi_base import FmuSpec as _FmuSpec
-from {tag}_{adapter_module} import {adapter_class} as _Adapter
+
+def _report(message):
+    # the FMU's front binary (status_forwarder.c) passes the message to the
+    # host's logger when fmi2Instantiate fails (pythonfmu logs only when
+    # logging is on)
+    try:
+        import ctypes as _ctypes
+
+        lib = _ctypes.PyDLL(_os.path.join(_os.path.dirname(_HERE), "binaries", "linux64",
+                                          "{mi}.so"))
+        lib.sacfmu_report.argtypes = [_ctypes.c_int, _ctypes.c_char_p]
+        lib.sacfmu_report(2, message.encode("utf-8", "replace"))
+    except (OSError, AttributeError):
+        pass
+
+
+def _require(names):
+    import importlib.util as _util
+
+    for name in names:
+        try:
+            found = _util.find_spec(name) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            message = ("sac-fmu: Python package %r not importable by Python %s (%s); looked in "
+                       "sys.path %s" % (name, _sys.version.split()[0], _sys.executable,
+                                        _sys.path))
+            _report(message)
+            raise ModuleNotFoundError(message, name=name)
+
+
+_require({required!r})
+try:
+    from {tag}_fmi_base import FmuSpec as _FmuSpec
+    from {tag}_{adapter_module} import {adapter_class} as _Adapter
+except ImportError as _exc:
+    _report("sac-fmu: importing the FMU's Python modules failed in Python %s: %s: %s"
+            % (_sys.version.split()[0], type(_exc).__name__, _exc))
+    raise
 
 _SPEC_JSON = {spec_json!r}
 
@@ -172,20 +210,78 @@ def _build_env() -> dict:
             "site_packages": paths, "libpython": str(lib) if lib else None}
 
 
-def _compile_shim(mi: str, workdir: Path) -> Path | None:
-    """Build ``lib<mi>_pyload.so``; None (with a warning) if not possible."""
+def third_party_imports(spec, adapter_dir: Path | None = None) -> tuple[str, ...]:
+    """Top-level packages outside the standard library that the FMU's code imports.
+
+    Read (with :mod:`ast`) from the helper and adapter modules and the bundled
+    project packages; the project's own packages, :mod:`fmu_src` and the
+    standard library (:data:`sys.stdlib_module_names`) are left out. These are
+    the packages the loader checks before the interpreter starts.
+
+    Returns
+    -------
+    tuple of str
+        Sorted package names, e.g. ``("control", "numpy", "pythonfmu", "scipy")``.
+    """
+    import ast
+
+    sources = [(Path(adapter_dir) if adapter_dir is not None and h == spec.adapter_module
+                else HERE) / f"{h}.py" for h in _HELPERS + (spec.adapter_module,)]
+    for pkg in spec.packages:
+        sources.extend(f for f in sorted(_package_dir(pkg).rglob("*.py"))
+                       if "__pycache__" not in f.parts)
+    own = set(spec.packages) | {"fmu_src", "__future__"}
+    found: set[str] = set()
+    for src in sources:
+        for node in ast.walk(ast.parse(src.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            found.update(n.split(".")[0] for n in names)
+    return tuple(sorted(n for n in found if n not in own and n not in sys.stdlib_module_names))
+
+
+def _compile_shim(mi: str, workdir: Path, required: Sequence[str],
+                  runtime: dict | None = None) -> Path | None:
+    """Build ``lib<mi>_pyload.so`` (``fmu_src/pyload_shim.c``); None (with a warning) if not possible.
+
+    Parameters
+    ----------
+    mi : str
+        Model identifier.
+    workdir : pathlib.Path
+        Folder for the library.
+    required : sequence of str
+        Packages the loader checks (:func:`third_party_imports`).
+    runtime : dict, optional
+        ``libpython``, ``home`` and ``site_packages`` (list) relative to the
+        FMU's root, for a standalone FMU (its bundled runtime); default: the
+        build Python's absolute paths.
+    """
     gcc = shutil.which("gcc") or shutil.which("cc")
     lib = _libpython()
     if gcc is None or lib is None:
         warnings.warn(f"{mi}: no C compiler or no shared libpython: the FMU will only work "
                       "in Python hosts (fmpy, libcosimpy), not in C/C++ hosts", stacklevel=2)
         return None
+    if runtime is None:
+        runtime = {"libpython": str(lib), "home": sys.base_prefix,
+                   "site_packages": _build_env()["site_packages"], "relative": 0}
+    for text in [runtime["libpython"], runtime["home"], *runtime["site_packages"], *required]:
+        if any(c in text for c in '"\\:\n'):
+            raise ValueError(f"{mi}: path or name {text!r} cannot be recorded in the loader "
+                             "(contains a quote, backslash, colon or newline)")
     out = workdir / f"lib{mi}_pyload.so"
-    ldver = sysconfig.get_config_var("LDVERSION") or sysconfig.get_config_var("VERSION")
-    cmd = [gcc, "-shared", "-fPIC", "-O2", f"-DSACFMU_LIBPYTHON=\"{lib}\"", f"-DSACFMU_PYTHONHOME=\"{sys.base_prefix}\"",
-           "-o", str(out), str(HERE / "pyload_shim.c"), f"-Wl,-soname,{out.name}",
-           f"-L{lib.parent}", "-Wl,--no-as-needed", f"-lpython{ldver}", "-ldl",
-           f"-Wl,-rpath,{lib.parent}", "-Wl,--enable-new-dtags"]
+    defs = {"SACFMU_LIBPYTHON": runtime["libpython"], "SACFMU_PYTHONHOME": runtime["home"],
+            "SACFMU_PYVERSION": platform.python_version(),
+            "SACFMU_SITE_PACKAGES": ":".join(runtime["site_packages"]),
+            "SACFMU_MODULES": ":".join(required)}
+    cmd = [gcc, "-shared", "-fPIC", "-O2", *(f'-D{k}="{v}"' for k, v in defs.items()),
+           f"-DSACFMU_RELATIVE={int(runtime.get('relative', 0))}",
+           "-o", str(out), str(HERE / "pyload_shim.c"), f"-Wl,-soname,{out.name}", "-ldl"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         warnings.warn(f"{mi}: building the libpython loader failed ({r.stderr.strip()}): the FMU "
@@ -199,44 +295,59 @@ def _patchelf() -> str | None:
     return str(exe) if exe.is_file() else shutil.which("patchelf")
 
 
-def _patch_binary(fmu: Path, mi: str, shim: Path | None, workdir: Path) -> bool:
-    """Add the loader shim to the FMU binary (NEEDED + RUNPATH); rewrite the zip."""
-    pe = _patchelf()
-    if shim is None:
-        return False
-    if pe is None:
-        warnings.warn(f"{mi}: patchelf not found: the FMU will only work in Python hosts",
-                      stacklevel=2)
-        return False
-    arc = f"binaries/linux64/{mi}.so"
+def _rewrite_zip(fmu: Path, rename: dict[str, str | None], add: dict[str, Path]) -> None:
+    """Rewrite the FMU archive: entries renamed (None: dropped), files added."""
     with zipfile.ZipFile(fmu) as z:
         entries = [(i, z.read(i.filename)) for i in z.infolist()]
-    so = workdir / f"{mi}.so"
-    so.write_bytes(dict((i.filename, d) for i, d in entries)[arc])
-    r = subprocess.run([pe, "--add-needed", shim.name, "--set-rpath", "$ORIGIN", str(so)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        warnings.warn(f"{mi}: patchelf failed ({r.stderr.strip()}): the FMU will only work in "
-                      "Python hosts", stacklevel=2)
-        return False
     tmp = fmu.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for info, data in entries:
-            if info.filename == arc:
-                data = so.read_bytes()
-            z.writestr(info.filename, data, compress_type=zipfile.ZIP_DEFLATED)
-        z.write(shim, f"binaries/linux64/{shim.name}")
+            name = rename.get(info.filename, info.filename)
+            if name is not None:
+                z.writestr(name, data, compress_type=zipfile.ZIP_DEFLATED)
+        for arc, path in add.items():
+            z.write(path, arc)
     os.replace(tmp, fmu)
-    return True
 
 
-def _add_status_forwarder(fmu: Path, mi: str, workdir: Path) -> bool:
-    """Put the C status forwarder in front of the pythonfmu binary (FmuSpec.error_status).
+#: Platforms whose binaries are built and tested; pythonfmu also ships win64.
+PLATFORMS = ("linux64",)
 
-    ``binaries/linux64/<mi>.so`` (pythonfmu, already patched) becomes
-    ``lib<mi>_pythonfmu.so``, and the forwarder built from
-    ``fmu_src/status_forwarder.c`` takes its name. Without gcc the FMU keeps
-    the pythonfmu binary (errors are then refused at the next doStep).
+
+def _drop_untested_platforms(fmu: Path) -> list[str]:
+    """Remove ``binaries/<platform>/`` of every platform not in :data:`PLATFORMS`.
+
+    pythonfmu copies its prebuilt ``binaries/win64`` DLL into every FMU, so
+    hosts list win64 as supported although nothing of the FMU (the loader,
+    the status forwarder, the Python runtime) is built or tested there.
+
+    Returns
+    -------
+    list of str
+        The archive entries removed.
+    """
+    with zipfile.ZipFile(fmu) as z:
+        names = z.namelist()
+    gone = [n for n in names if n.startswith("binaries/")
+            and n.split("/")[1] not in PLATFORMS]
+    if gone:
+        _rewrite_zip(fmu, dict.fromkeys(gone), {})
+    return gone
+
+
+def _add_front(fmu: Path, mi: str, shim: Path | None, workdir: Path) -> bool:
+    """Put the C front binary (``fmu_src/status_forwarder.c``) before the pythonfmu binary.
+
+    ``binaries/linux64/<mi>.so`` (pythonfmu's) becomes ``lib<mi>_pythonfmu.so``;
+    the forwarder built from ``fmu_src/status_forwarder.c`` takes its name,
+    with the loader library ``lib<mi>_pyload.so`` beside it (if built). The
+    forwarder loads the pythonfmu binary only in ``fmi2Instantiate``, after
+    the loader has checked and loaded the Python runtime, so a missing piece
+    gives a NULL instance and a log line instead of a host killed by
+    ``Py_Initialize``. Its status forwarding serves specs with
+    ``error_status`` (see :class:`fmu_src.fmi_base.ThinSlave`). Without gcc
+    the FMU keeps the bare pythonfmu binary (Python hosts only; errors are
+    then refused at the next doStep).
     """
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
@@ -245,23 +356,20 @@ def _add_status_forwarder(fmu: Path, mi: str, workdir: Path) -> bool:
         return False
     inner_name = f"lib{mi}_pythonfmu.so"
     out = workdir / f"{mi}_forwarder.so"
-    cmd = [gcc, "-shared", "-fPIC", "-O2", f"-DSACFMU_INNER=\"{inner_name}\"", "-o", str(out),
-           str(HERE / "status_forwarder.c"), "-ldl", "-lpthread"]
+    cmd = [gcc, "-shared", "-fPIC", "-O2", f"-DSACFMU_INNER=\"{inner_name}\""]
+    if shim is not None:
+        cmd.append(f"-DSACFMU_SHIM=\"{shim.name}\"")
+    cmd += ["-o", str(out), str(HERE / "status_forwarder.c"), "-ldl", "-lpthread"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         warnings.warn(f"{mi}: building the status forwarder failed ({r.stderr.strip()}): "
                       "errors are reported at the next doStep", stacklevel=2)
         return False
     arc = f"binaries/linux64/{mi}.so"
-    with zipfile.ZipFile(fmu) as z:
-        entries = [(i, z.read(i.filename)) for i in z.infolist()]
-    tmp = fmu.with_suffix(".fmu.tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for info, data in entries:
-            name = f"binaries/linux64/{inner_name}" if info.filename == arc else info.filename
-            z.writestr(name, data, compress_type=zipfile.ZIP_DEFLATED)
-        z.write(out, arc)
-    os.replace(tmp, fmu)
+    add = {arc: out}
+    if shim is not None:
+        add[f"binaries/linux64/{shim.name}"] = shim
+    _rewrite_zip(fmu, {arc: f"binaries/linux64/{inner_name}"}, add)
     return True
 
 
@@ -315,7 +423,8 @@ def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
         script = stage / f"{tag}_slave.py"
         script.write_text(_SLAVE_TEMPLATE.format(
             mi=mi, tag=tag, adapter_module=spec.adapter_module, adapter_class=spec.adapter_class,
-            spec_json=spec.to_json(), description=spec.description.replace('"', "'")),
+            spec_json=spec.to_json(), description=spec.description.replace('"', "'"),
+            required=third_party_imports(spec, adapter_dir)),
             encoding="utf-8")
         doc = root / "documentation"
         doc.mkdir()
@@ -324,10 +433,9 @@ def build_fmu(spec, out_dir: Path, adapter_dir: Path | None = None) -> Path:
         if fmu.exists():
             fmu.unlink()
         FmuBuilder.build_FMU(script, dest=fmu, project_files=files, documentation_folder=doc)
-        shim = _compile_shim(mi, root)
-        _patch_binary(fmu, mi, shim, root)
-        if getattr(spec, "error_status", False):
-            _add_status_forwarder(fmu, mi, root)
+        _drop_untested_platforms(fmu)
+        shim = _compile_shim(mi, root, third_party_imports(spec, adapter_dir))
+        _add_front(fmu, mi, shim, root)
     return fmu
 
 

@@ -63,7 +63,7 @@ typedef struct {
 
 /* ------------------------------------------------------------ status level */
 static __thread int tls_level = 0;
-static __thread char tls_msg[512];
+static __thread char tls_msg[2048];
 
 /* Called by the Python slave (ctypes) while an FMI call runs on this thread. */
 EXPORT void sacfmu_report(int level, const char *message)
@@ -112,35 +112,92 @@ static void log_message(fmi2Component c, fmi2Status status, const char *msg)
 
 /* ------------------------------------------------------------ inner binary */
 static void *inner = NULL;
-static pthread_once_t inner_once = PTHREAD_ONCE_INIT;
+static pthread_mutex_t inner_lock = PTHREAD_MUTEX_INITIALIZER;
 
-static void load_inner(void)
+/* <folder of this binary>/<file> into path; 0 if it does not fit */
+static int beside_me(const char *file, char *path, size_t len)
 {
     Dl_info info;
-    char path[4096];
     if (dladdr((void *)&sacfmu_report, &info) == 0 || info.dli_fname == NULL) {
-        fprintf(stderr, "sac-fmu: cannot locate the FMU binary\n");
-        return;
+        return 0;
     }
     const char *slash = strrchr(info.dli_fname, '/');
     size_t dir = slash == NULL ? 0 : (size_t)(slash - info.dli_fname + 1);
-    if (dir + strlen(SACFMU_INNER) + 1 > sizeof path) {
-        fprintf(stderr, "sac-fmu: FMU path too long\n");
-        return;
+    if (dir + strlen(file) + 1 > len) {
+        return 0;
     }
     memcpy(path, info.dli_fname, dir);
-    strcpy(path + dir, SACFMU_INNER);
-    inner = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    strcpy(path + dir, file);
+    return 1;
+}
+
+/*
+ * Load the pythonfmu binary (only from fmi2Instantiate, after the Python
+ * runtime was checked: its Py* references need libpython in the global
+ * scope). A failed load is retried at the next fmi2Instantiate.
+ */
+static int load_inner(char *why, size_t len)
+{
+    char path[4096];
+    pthread_mutex_lock(&inner_lock);
     if (inner == NULL) {
-        fprintf(stderr, "sac-fmu: cannot load %s: %s\n", path, dlerror());
+        if (!beside_me(SACFMU_INNER, path, sizeof path)) {
+            snprintf(why, len, "sac-fmu: cannot locate the FMU binary");
+        } else {
+            inner = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+            if (inner == NULL) {
+                snprintf(why, len, "sac-fmu: cannot load %s: %s", path, dlerror());
+            }
+        }
     }
+    int ok = inner != NULL;
+    pthread_mutex_unlock(&inner_lock);
+    return ok;
 }
 
 static void *sym(const char *name)
 {
-    pthread_once(&inner_once, load_inner);
-    return inner == NULL ? NULL : dlsym(inner, name);
+    pthread_mutex_lock(&inner_lock);
+    void *h = inner;
+    pthread_mutex_unlock(&inner_lock);
+    return h == NULL ? NULL : dlsym(h, name);
 }
+
+#ifdef SACFMU_SHIM
+/*
+ * The loader library (pyload_shim.c) checks libpython, its standard library
+ * and numpy/scipy before any Python code runs, and loads libpython; on a
+ * miss its message names what is missing and where it looked.
+ * Returns 0 (ready), 1 (ready, warning in why) or -1 (reason in why).
+ */
+static int prepare_python(char *why, size_t len)
+{
+    char path[4096];
+    if (!beside_me(SACFMU_SHIM, path, sizeof path)) {
+        snprintf(why, len, "sac-fmu: cannot locate the FMU binary");
+        return -1;
+    }
+    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (h == NULL) {
+        snprintf(why, len, "sac-fmu: cannot load the Python loader %s: %s", path, dlerror());
+        return -1;
+    }
+    int (*prepare)(char *, size_t) = NULL;
+    *(void **)(&prepare) = dlsym(h, "sacfmu_prepare_python");
+    if (prepare == NULL) {
+        snprintf(why, len, "sac-fmu: %s has no sacfmu_prepare_python", path);
+        return -1;
+    }
+    return prepare(why, len);
+}
+#else
+static int prepare_python(char *why, size_t len)
+{
+    (void)why;
+    (void)len;
+    return 0; /* built without the loader: a Python host provides the runtime */
+}
+#endif
 
 static fmi2Status fix(fmi2Component c, fmi2Status s)
 {
@@ -232,24 +289,53 @@ static void keep_thread_state(void)
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
 
+static void host_log(const fmi2CallbackFunctions *functions, fmi2String instanceName,
+                     fmi2Status status, const char *msg)
+{
+    if (functions != NULL && functions->logger != NULL) {
+        functions->logger(functions->componentEnvironment, instanceName, status,
+                          status >= fmi2Error ? "logStatusError" : "logStatusWarning", "%s",
+                          msg);
+    } else {
+        fprintf(stderr, "%s\n", msg);
+    }
+}
+
 EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String guid,
                                      fmi2String resourceLocation,
                                      const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                                      fmi2Boolean loggingOn)
 {
+    char why[4096] = "";
+    /* never let the interpreter start (and abort the host) on a missing piece */
+    int ready = prepare_python(why, sizeof why);
+    if (ready < 0) {
+        host_log(functions, instanceName, fmi2Error, why);
+        return NULL;
+    }
+    if (ready > 0) {
+        host_log(functions, instanceName, fmi2Warning, why);
+    }
+    if (!load_inner(why, sizeof why)) {
+        host_log(functions, instanceName, fmi2Error, why);
+        return NULL;
+    }
     fmi2Component (*f)(fmi2String, fmi2Type, fmi2String, fmi2String,
                        const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
     *(void **)(&f) = sym("fmi2Instantiate");
     if (f == NULL) {
-        if (functions != NULL && functions->logger != NULL) {
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Error,
-                              "logStatusError", "sac-fmu: cannot load " SACFMU_INNER);
-        }
+        host_log(functions, instanceName, fmi2Error,
+                 "sac-fmu: " SACFMU_INNER " has no fmi2Instantiate");
         return NULL;
     }
     BEGIN();
     fmi2Component c = f(instanceName, fmuType, guid, resourceLocation, functions, visible,
                         loggingOn);
+    if (c == NULL && tls_msg[0] != '\0') {
+        /* reported by the slave script (e.g. numpy not importable): pythonfmu
+         * passes its own message on only when logging is on */
+        host_log(functions, instanceName, fmi2Error, tls_msg);
+    }
     tls_level = 0;
     tls_msg[0] = '\0';
     if (c != NULL && functions != NULL) {

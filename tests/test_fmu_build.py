@@ -157,17 +157,18 @@ def test_binary_is_patched_for_non_python_hosts(fmu_dir):
     pe = Path(sys.executable).parent / "patchelf"
     if not pe.is_file() or shutil.which("gcc") is None:
         pytest.skip("patchelf or gcc not available: FMUs work in Python hosts only")
-    # the pythonfmu binary sits behind the status forwarder (FmuSpec.error_status)
-    inner = "binaries/linux64/libCMMPlant_mid_pythonfmu.so"
+    # the C front binary (status forwarder + loader) sits before the pythonfmu
+    # binary; none of the three is linked to libpython: the loader library
+    # checks and loads it in fmi2Instantiate (see tests/test_portable.py)
+    names = ["CMMPlant_mid.so", "libCMMPlant_mid_pythonfmu.so", "libCMMPlant_mid_pyload.so"]
     with zipfile.ZipFile(fmu_dir / "CMMPlant_mid.fmu") as z:
-        assert "binaries/linux64/CMMPlant_mid.so" in z.namelist()
-        z.extract(inner, fmu_dir / "x")
-        assert "binaries/linux64/libCMMPlant_mid_pyload.so" in z.namelist()
-    so = fmu_dir / "x" / inner
-    needed = subprocess.run([pe, "--print-needed", so], capture_output=True, text=True).stdout
-    rpath = subprocess.run([pe, "--print-rpath", so], capture_output=True, text=True).stdout
-    assert "libCMMPlant_mid_pyload.so" in needed.split()
-    assert rpath.strip() == "$ORIGIN"
+        for n in names:
+            z.extract(f"binaries/linux64/{n}", fmu_dir / "x")
+    for n in names:
+        so = fmu_dir / "x" / "binaries" / "linux64" / n
+        needed = subprocess.run([pe, "--print-needed", so], capture_output=True,
+                                text=True).stdout
+        assert needed.strip() and "libpython" not in needed, (n, needed)
 
 
 # the presets share all code with CMMPlant: validate two of the four (time budget)
