@@ -108,7 +108,9 @@ def _require(names):
 
     for name in names:
         try:
-            found = _util.find_spec(name) is not None
+            spec = _util.find_spec(name)
+            # an empty folder of that name is a namespace package: not it
+            found = spec is not None and spec.origin not in (None, "namespace")
         except (ImportError, ValueError):
             found = False
         if not found:
@@ -207,6 +209,7 @@ def _build_env() -> dict:
             paths.append(p)
     lib = _libpython()
     return {"python_version": platform.python_version(), "executable": sys.executable,
+            "python_home": sys.base_prefix,
             "site_packages": paths, "libpython": str(lib) if lib else None}
 
 
