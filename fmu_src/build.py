@@ -74,13 +74,23 @@ _HERE = _os.path.dirname(_os.path.abspath(__file__))
 
 def _add_build_site_packages():
     # an embedded interpreter (non-Python host) only sees the base Python's
-    # site-packages: append those of the build environment (numpy, scipy)
+    # site-packages: append those of the build environment (numpy, scipy);
+    # a standalone FMU records its bundled site-packages relative to here
     try:
         with open(_os.path.join(_HERE, "{mi}_buildenv.json"), encoding="utf-8") as f:
-            paths = _json.load(f).get("site_packages", [])
+            env = _json.load(f)
     except (OSError, ValueError):
         return
-    for p in paths:
+    if env.get("standalone"):
+        here = _os.path.realpath(_HERE)
+        home = _os.path.realpath(_os.path.join(_HERE, env.get("python_home", "")))
+        if _os.path.realpath(_sys.prefix) == home:
+            # the bundled interpreter (a C/C++ host): the FMU's own modules
+            # only, not the user's site-packages or PYTHONPATH
+            _sys.path[:] = [p for p in _sys.path
+                            if (_os.path.realpath(p or ".") + _os.sep).startswith(here + _os.sep)]
+    for p in env.get("site_packages", []):
+        p = _os.path.join(_HERE, p)
         if _os.path.isdir(p) and p not in _sys.path:
             _sys.path.append(p)
 
@@ -298,16 +308,17 @@ def _patchelf() -> str | None:
     return str(exe) if exe.is_file() else shutil.which("patchelf")
 
 
-def _rewrite_zip(fmu: Path, rename: dict[str, str | None], add: dict[str, Path]) -> None:
+def _rewrite_zip(fmu: Path, rename: dict[str, str | None], add: dict[str, Path],
+                 compresslevel: int | None = None) -> None:
     """Rewrite the FMU archive: entries renamed (None: dropped), files added."""
     with zipfile.ZipFile(fmu) as z:
         entries = [(i, z.read(i.filename)) for i in z.infolist()]
     tmp = fmu.with_suffix(".fmu.tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as z:
         for info, data in entries:
             name = rename.get(info.filename, info.filename)
             if name is not None:
-                z.writestr(name, data, compress_type=zipfile.ZIP_DEFLATED)
+                z.writestr(name, data)
         for arc, path in add.items():
             z.write(path, arc)
     os.replace(tmp, fmu)

@@ -156,7 +156,8 @@ def clean_env(**extra: str) -> dict:
 
 
 def hidden_run(cmd: list, hide=(), over: dict | None = None, empty: Path | None = None,
-               env: dict | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+               env: dict | None = None, timeout: float = 300,
+               cwd: Path | None = None) -> subprocess.CompletedProcess:
     """Run ``cmd`` in a mount namespace with ``hide`` covered by an empty folder.
 
     ``over`` maps a target path to a file bound over it (e.g. another libpython).
@@ -167,7 +168,7 @@ def hidden_run(cmd: list, hide=(), over: dict | None = None, empty: Path | None 
     script = " && ".join(mounts + ['exec "$@"'])
     return subprocess.run(["unshare", "-m", "sh", "-c", script, "sh", *map(str, cmd)],
                           capture_output=True, text=True, env=env or clean_env(),
-                          timeout=timeout)
+                          timeout=timeout, cwd=cwd)
 
 
 class Unzipped:
@@ -388,3 +389,132 @@ def test_fmus_claim_and_carry_linux64_only(fmu_dir):
         assert platforms == {"linux64"}, (fmu.name, platforms)
         assert "win64" not in md and "win32" not in md and "darwin" not in md
         assert supported_platforms(str(fmu)) == ["linux64"], fmu.name
+
+
+# ---------------------------------------------------------------- standalone
+@pytest.fixture(scope="module")
+def replay_host(tmp_path_factory) -> Path:
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("no gcc")
+    d = tmp_path_factory.mktemp("replay")
+    subprocess.run([gcc, "-O1", "-o", str(d / "replay"), str(Path(__file__).parent /
+                                                               "replay_host.c"), "-ldl"],
+                   check=True, capture_output=True)
+    return d / "replay"
+
+
+@pytest.fixture(scope="module")
+def standalone(tmp_path_factory) -> Unzipped:
+    from fmu_src.standalone import build_standalone
+
+    d = tmp_path_factory.mktemp("standalone")
+    fmu = build_standalone(d / "dist", n_max=8, compresslevel=1)  # (level 1: faster)
+    return Unzipped(fmu, d / "unzipped")
+
+
+def reference_inputs(md, n: int) -> tuple:
+    """(y, u_ref, direction) rows of a Python closed loop (controller + plant, extended
+    preset, moves both ways) and the Python controller's u: the independent reference."""
+    from controller import SupervisoryAdaptiveController
+    from plant_models import PRESETS
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_fmu_controller import closed_loop, start_parameters
+
+    py = SupervisoryAdaptiveController(**start_parameters(md))
+    rows = []
+
+    def step(y, ur, d):
+        rows.append((y, ur, d))
+        return py.step(y, ur, d)
+
+    u = [o["u"] for o in closed_loop(step, n, PRESETS["extended"])]
+    return rows, u
+
+
+def replay(host: Path, u: Unzipped, rows, outs: list, hide=(), empty=None) -> tuple:
+    """Outputs ``outs`` (Real names) after each step of the replay host, and STEP_NS."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(u.dir))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    cmd = [host, u.so, u.uri, u.guid, str(len(rows)), str(vr["y"]), str(vr["u_ref"]),
+           str(vr["direction"]), *(str(vr[o]) for o in outs)]
+    text = "".join(f"{float(y).hex()} {float(ur).hex()} {int(d)}\n" for y, ur, d in rows)
+    if hide:
+        mounts = [f"mount --bind {shlex.quote(str(empty))} {shlex.quote(str(p))}" for p in hide]
+        r = subprocess.run(["unshare", "-m", "sh", "-c", " && ".join(mounts + ['exec "$@"']),
+                            "sh", *map(str, cmd)], input=text, capture_output=True, text=True,
+                           env=clean_env(), timeout=600)
+    else:
+        r = subprocess.run(list(map(str, cmd)), input=text, capture_output=True, text=True,
+                           env=clean_env(), timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = [[float.fromhex(x) for x in line.split()] for line in r.stdout.splitlines()]
+    ns = int(r.stderr.split("STEP_NS")[1].split()[0])
+    return got, ns
+
+
+def test_standalone_carries_its_runtime_and_no_build_paths(standalone, ctl):
+    home = standalone.dir / "resources" / "python"
+    ver = ".".join(ctl.env["python_version"].split(".")[:2])
+    assert (home / "lib" / Path(ctl.env["libpython"]).name).is_file()
+    assert (home / "lib" / f"python{ver}" / "encodings" / "__init__.py").is_file()
+    for pkg in ("numpy", "scipy", "pythonfmu"):
+        assert (home / "lib" / f"python{ver}" / "site-packages" / pkg / "__init__.py").is_file()
+    assert standalone.env["standalone"] is True
+    # the loader records no absolute path of the build machine
+    loader = (standalone.dir / "binaries" / "linux64" / f"lib{MI}_pyload.so").read_bytes()
+    for p in (ctl.env["python_home"], *ctl.env["site_packages"]):
+        assert p.encode() not in loader, p
+
+
+@needs_unshare
+def test_standalone_in_c_host_build_python_hidden_equals_the_normal_build(
+        standalone, ctl, replay_host, empty):
+    """Build Python and venv hidden: the plain C host runs the standalone FMU bit for bit
+    like the normal build (nothing hidden), and both equal the Python controller's u."""
+    from fmpy import read_model_description
+
+    n = 400
+    rows, u_py = reference_inputs(read_model_description(str(ctl.dir)), n)
+    outs = ["u", "u_c", "a[1]", "b[0]"]
+    normal, _ = replay(replay_host, ctl, rows, outs)
+    hide = [ctl.env["python_home"], sys.prefix]
+    alone, _ = replay(replay_host, standalone, rows, outs, hide=hide, empty=empty)
+    import numpy as np
+
+    a, b = np.array(alone), np.array(normal)
+    assert a.shape == (n, len(outs))
+    assert np.array_equal(a.view(np.uint64), b.view(np.uint64))
+    assert np.array_equal(a[:, 0].view(np.uint64), np.array(u_py).view(np.uint64))
+    assert np.max(np.abs(a[:, 0])) > 0.05  # the controller acted
+
+
+def test_standalone_in_fmpy_of_the_same_python_uses_the_host_interpreter(standalone):
+    r = subprocess.run([sys.executable, "-c", _FMPY_HOST, standalone.dir], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and "DONE" in r.stdout, (r.stdout + r.stderr)[-3000:]
+
+
+@needs_unshare
+def test_standalone_in_ecos_build_python_hidden(standalone, ctl, empty, ecos_cli, tmp_path):
+    """ecos (C++ host) runs the standalone FMU with the build Python and venv hidden; its
+    CSV equals that of a run with nothing hidden."""
+    fmu = next(standalone.dir.parent.glob("dist/*.fmu"))
+    csv = {}
+    for label, hide in (("visible", []), ("hidden", [ctl.env["python_home"], sys.prefix])):
+        d = tmp_path / label
+        d.mkdir()
+        cmd = [ecos_cli, "simulate", "--path", fmu, "--stepSize", repr(H), "--stopTime", "0.05",
+               "--noParallel"]
+        (tmp_path / "unrelated").mkdir(exist_ok=True)  # (the same harness for both runs)
+        r = hidden_run(cmd, hide=hide or [tmp_path / "unrelated"], empty=empty,
+                       env=clean_env(HOME=str(d)), cwd=d)
+        out = r.stdout + r.stderr
+        assert r.returncode == 0 and "Fatal Python error" not in out, (label, out[-3000:])
+        files = list(d.glob("*.csv"))
+        assert len(files) == 1, (label, files, out[-2000:])
+        csv[label] = files[0].read_text().splitlines()
+    assert len(csv["hidden"]) >= 20 and csv["hidden"] == csv["visible"]
