@@ -84,6 +84,12 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
     if args.n_max is not None:
         check_capacity(args.n_max)  # before any work
+    if args.standalone:
+        from fmu_src.standalone import build_standalone
+
+        fmu = build_standalone(Path(args.out) / "standalone", n_max=args.n_max)
+        print(f"built {fmu} ({fmu.stat().st_size / 1e6:.1f} MB, with its own Python runtime)")
+        return 0
     paths = build_all(Path(args.out), n_max=args.n_max)
     for p in paths:
         print(f"built {p}")
@@ -188,6 +194,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-max", type=int, default=None, metavar="N",
                    help="capacity of the controller FMU: the highest model order it can "
                         "use, 1 to 24 (default: the controller's default n_max)")
+    p.add_argument("--standalone", action="store_true",
+                   help="build only the controller FMU, with its own Python runtime "
+                        "(libpython, stdlib, numpy, scipy) under resources/, into "
+                        "OUT/standalone/: it runs on a Linux x86-64 host without this "
+                        "Python (see docs/hosts.md)")
     p.set_defaults(func=_cmd_build)
 
     scen = "\n".join(f"  {k:<15} {v}" for k, v in _SCENARIO_HELP.items() if k in SCENARIOS)

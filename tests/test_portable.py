@@ -518,3 +518,34 @@ def test_standalone_in_ecos_build_python_hidden(standalone, ctl, empty, ecos_cli
         assert len(files) == 1, (label, files, out[-2000:])
         csv[label] = files[0].read_text().splitlines()
     assert len(csv["hidden"]) >= 20 and csv["hidden"] == csv["visible"]
+
+
+def test_cli_build_standalone_calls_build_standalone(tmp_path, monkeypatch, capsys):
+    """``sac-fmu build --standalone --out DIR`` builds the standalone FMU into DIR/standalone."""
+    import fmu_src.standalone as standalone_mod
+    from sac_fmu import cli
+
+    calls = []
+
+    def fake(out, n_max=None, compresslevel=6):
+        calls.append((Path(out), n_max))
+        Path(out).mkdir(parents=True)
+        fmu = Path(out) / f"{MI}.fmu"
+        fmu.write_bytes(b"x" * 2_000_000)
+        return fmu
+
+    monkeypatch.setattr(standalone_mod, "build_standalone", fake)
+    assert cli.main(["build", "--standalone", "--out", str(tmp_path), "--n-max", "6"]) == 0
+    assert calls == [(tmp_path / "standalone", 6)]
+    assert "2.0 MB, with its own Python runtime" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("kw, match", [({"n_max": 0}, "n_max must be >= 1, got 0"),
+                                       ({"compresslevel": 12},
+                                        "compresslevel must be in 0..9, got 12")])
+def test_build_standalone_rejects_bad_arguments(tmp_path, kw, match):
+    from fmu_src.standalone import build_standalone
+
+    with pytest.raises(ValueError, match=match):
+        build_standalone(tmp_path / "x", **kw)
+    assert not (tmp_path / "x").exists()
