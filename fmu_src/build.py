@@ -19,17 +19,22 @@ For each FMU, a staging folder is filled with uniquely named modules (PythonFMU
 
 with ``<TAG> = <ID>_<token>``, the token a hash of the build's Python code
 (:func:`build_token`: two builds of one FMU, e.g. of another capacity, must
-not share modules either), and handed to ``pythonfmu.FmuBuilder``. Then the binary
-``binaries/linux64/<ID>.so`` is patched (patchelf): NEEDED
-``lib<ID>_pyload.so`` (built with gcc from ``fmu_src/pyload_shim.c``) and
-RUNPATH ``$ORIGIN``, so that non-Python hosts (C/C++ programs) can load the
-FMU without ``LD_PRELOAD``. Without gcc or patchelf the FMU is built anyway
-and a warning says it works in Python hosts only.
-
-For specs with ``error_status`` (the controller), the pythonfmu binary is then
-renamed ``lib<ID>_pythonfmu.so`` and a C forwarder (``fmu_src/status_forwarder.c``)
-becomes ``<ID>.so``: the call that fails on the Python side returns
-``fmi2Error`` itself (see :class:`fmu_src.fmi_base.ThinSlave`).
+not share modules either), and handed to ``pythonfmu.FmuBuilder``. Then
+``binaries/`` keeps only :data:`PLATFORMS` (linux64: pythonfmu also ships a
+win64 DLL, never built or tested here), and a C front binary
+(``fmu_src/status_forwarder.c``) becomes ``binaries/linux64/<ID>.so``, with
+pythonfmu's binary renamed ``lib<ID>_pythonfmu.so`` and the loader library
+``lib<ID>_pyload.so`` (``fmu_src/pyload_shim.c``) beside it. None of them is
+linked to libpython: in ``fmi2Instantiate`` the loader checks libpython (the
+recorded path and major.minor version), its standard library and the
+packages the FMU imports (:func:`third_party_imports`) before any Python code
+runs, then loads libpython globally; on a miss the instance is NULL and the
+host's logger gets a line naming the missing piece and where it looked (see
+``docs/hosts.md``). The forwarder also returns ``fmi2Error`` from the call
+that failed on the Python side (specs with ``error_status``, see
+:class:`fmu_src.fmi_base.ThinSlave`). Without gcc the FMU is built anyway,
+with pythonfmu's bare binary, and a warning says it works in Python hosts
+only. :mod:`fmu_src.standalone` adds a Python runtime to the controller FMU.
 
 The build runs in a fresh interpreter (:func:`build_all` starts it), so the
 modules imported by the builder never leak into the calling process.

@@ -312,7 +312,7 @@ def build_standalone(out: Path, n_max: int | None = None, compresslevel: int = 6
 
 
 def _build_here(out: Path, n_max: int, compresslevel: int = 6) -> Path:
-    from fmu_src.build import (_compile_shim, _rewrite_zip, build_fmu, fmu_specs,
+    from fmu_src.build import (_compile_shim, _patchelf, _rewrite_zip, build_fmu, fmu_specs,
                                third_party_imports)
 
     spec = next(s for s in fmu_specs(n_max) if s.model_identifier == "SupervisoryAdaptiveController")
@@ -341,11 +341,20 @@ def _build_here(out: Path, n_max: int, compresslevel: int = 6) -> Path:
                     "executable": None, "bundled": info,
                     "python_version": platform.python_version()})
         (root / "buildenv.json").write_text(json.dumps(env, indent=1), encoding="utf-8")
-        add = {env_name: root / "buildenv.json", f"binaries/linux64/{shim.name}": shim}
+        # pythonfmu's binary needs a recent libstdc++ (GLIBCXX_3.4.30): the
+        # bundled one is found when the host has none loaded
+        inner = f"binaries/linux64/lib{mi}_pythonfmu.so"
+        with zipfile.ZipFile(normal) as z:
+            (root / "inner.so").write_bytes(z.read(inner))
+        subprocess.run([_patchelf(), "--set-rpath", f"$ORIGIN/../../resources/{HOME}/lib",
+                        str(root / "inner.so")], check=True, capture_output=True)
+        add = {env_name: root / "buildenv.json", f"binaries/linux64/{shim.name}": shim,
+               inner: root / "inner.so"}
         for f in sorted(home.rglob("*")):
             if f.is_file():
                 add[f"resources/{HOME}/{f.relative_to(home).as_posix()}"] = f
-        _rewrite_zip(normal, {env_name: None, f"binaries/linux64/{shim.name}": None}, add,
+        _rewrite_zip(normal, {env_name: None, f"binaries/linux64/{shim.name}": None, inner: None},
+                     add,
                      compresslevel=compresslevel)
         fmu = out / f"{mi}.fmu"
         shutil.move(str(normal), fmu)

@@ -11,7 +11,15 @@
  *
  * This library is the FMU's binary (binaries/linux64/<ID>.so). It exports
  * every fmi2* function and forwards it to the pythonfmu binary, renamed to
- * lib<ID>_pythonfmu.so in the same folder (loaded RTLD_LOCAL on first use).
+ * lib<ID>_pythonfmu.so in the same folder. It is not linked to libpython:
+ * fmi2Instantiate first asks the loader library SACFMU_SHIM
+ * (lib<ID>_pyload.so, pyload_shim.c) to check and load the Python runtime,
+ * and only then loads the pythonfmu binary (RTLD_LOCAL); on a missing piece
+ * it logs the loader's message through the host's logger and returns NULL,
+ * so the interpreter never starts half-equipped (Py_Initialize aborts the
+ * host process when the standard library is missing). A message reported by
+ * the slave script while fmi2Instantiate fails (e.g. numpy not importable in
+ * a Python host) is logged too.
  * Before each call it clears a per-thread status level; the Python slave
  * raises it through sacfmu_report(level, message) (ctypes, on the same
  * thread, while the call runs) when it logs a warning (1) or an error (2).
@@ -22,7 +30,7 @@
  * A state rejected in fmi2DeSerializeFMUstate is freed and NULL returned.
  *
  * Build: gcc -shared -fPIC -O2 -DSACFMU_INNER='"lib<ID>_pythonfmu.so"'
- *        -o <ID>.so status_forwarder.c -ldl -lpthread
+ *        [-DSACFMU_SHIM='"lib<ID>_pyload.so"'] -o <ID>.so status_forwarder.c -ldl -lpthread
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
