@@ -55,18 +55,19 @@ def main(argv=None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="bench_portable_") as td:
         td = Path(td)
-        t = time.perf_counter()
+        t_normal = t_alone = None  # (FMUs given: not built here)
         if args.normal is None:
             from fmu_src.build import build_all
 
+            t = time.perf_counter()
             args.normal = next(p for p in build_all(td / "dist", n_max=8) if p.stem == MI)
-        t_normal = time.perf_counter() - t
-        t = time.perf_counter()
+            t_normal = time.perf_counter() - t
         if args.standalone is None:
             from fmu_src.standalone import build_standalone
 
+            t = time.perf_counter()
             args.standalone = build_standalone(td / "standalone", n_max=8)
-        t_alone = time.perf_counter() - t
+            t_alone = time.perf_counter() - t
         normal = Unzipped(args.normal, td / "u_normal")
         alone = Unzipped(args.standalone, td / "u_alone")
         host = td / "replay"
@@ -92,18 +93,19 @@ def main(argv=None) -> int:
             wall = time.perf_counter() - t0
             if r.returncode != 0:
                 raise RuntimeError(r.stderr[-3000:])
-            ns = int(r.stderr.split("STEP_NS")[1].split()[0])
-            return r.stdout, ns / len(rows) / 1e3, wall - ns / 1e9
+            ns = int(r.stderr.split("STEP_NS ")[1].split()[0])
+            cpu = int(r.stderr.split("STEP_CPU_NS ")[1].split()[0])
+            return r.stdout, ns / len(rows) / 1e3, wall - ns / 1e9, cpu / len(rows) / 1e3
 
         hide = [normal.env["python_home"], sys.prefix] if args.hidden else []
         res = {"normal": [], "standalone": []}
         for _ in range(args.repeats):
-            out_n, us_n, start_n = run(normal, [])
-            out_a, us_a, start_a = run(alone, hide)
+            out_n, *meas_n = run(normal, [])
+            out_a, *meas_a = run(alone, hide)
             if out_n != out_a:
                 raise RuntimeError("the standalone FMU's outputs differ from the normal build's")
-            res["normal"].append((us_n, start_n))
-            res["standalone"].append((us_a, start_a))
+            res["normal"].append(meas_n)
+            res["standalone"].append(meas_a)
 
         def med(label, i):
             return statistics.median(r[i] for r in res[label])
@@ -116,14 +118,21 @@ def main(argv=None) -> int:
                             "standalone": unpacked_bytes(args.standalone) / 1e6},
             "build_s": {"normal (all 5 FMUs)": t_normal, "standalone": t_alone},
             "us_per_step_median": {"normal": med("normal", 0), "standalone": med("standalone", 0)},
+            "cpu_us_per_step_median": {"normal": med("normal", 2),
+                                       "standalone": med("standalone", 2)},
             "start_s_median": {"normal": med("normal", 1), "standalone": med("standalone", 1)},
             "outputs_bit_identical": True,
         }
-        report["us_per_step_ratio_standalone_over_normal"] = (
-            report["us_per_step_median"]["standalone"] / report["us_per_step_median"]["normal"])
+        for key in ("us_per_step_median", "cpu_us_per_step_median"):
+            report[f"{key}_ratio_standalone_over_normal"] = (
+                report[key]["standalone"] / report[key]["normal"])
         per_run = {k: [round(r[0], 2) for r in v] for k, v in res.items()}
+        cpu_run = {k: [round(r[2], 2) for r in v] for k, v in res.items()}
+        starts = {k: [round(r[1], 2) for r in v] for k, v in res.items()}
         print(json.dumps(report, indent=1))
         print("us/step per run (alternating):", json.dumps(per_run))
+        print("start s per run (alternating):", json.dumps(starts))
+        print("CPU us/step per run (alternating):", json.dumps(cpu_run))
     return 0
 
 

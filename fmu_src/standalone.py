@@ -129,16 +129,27 @@ def _copy(src: Path, dst: Path) -> None:
     shutil.copy2(src, dst)
 
 
-def _copy_dir_files(src: Path, dst: Path, with_pycache: bool = True) -> None:
-    """The files directly in ``src`` (and its ``__pycache__`` of this Python)."""
-    tag = sys.implementation.cache_tag
+def _copy_dir_files(src: Path, dst: Path) -> None:
+    """The files directly in ``src`` (no ``__pycache__``: see :func:`_compile_home`)."""
     for f in src.iterdir():
-        if f.is_file() and not f.name.endswith((".pyi", ".pxd", ".c", ".h", ".pyx")):
+        if f.is_file() and not f.name.endswith((".pyi", ".pxd", ".c", ".h", ".pyx", ".pyc")):
             _copy(f, dst / f.name)
-    pc = src / "__pycache__"
-    if with_pycache and pc.is_dir():
-        for f in pc.glob(f"*.{tag}.pyc"):
-            _copy(f, dst / "__pycache__" / f.name)
+
+
+def _compile_home(home: Path) -> None:
+    """Byte-compile the bundled modules into hash-checked ``.pyc`` files (PEP 552).
+
+    The usual ``.pyc`` files are validated by the source's modification time,
+    which unzipping the FMU resets: they would all be stale, and the
+    interpreter would compile every module at every start when it cannot
+    write the cache (a read-only folder, ``PYTHONDONTWRITEBYTECODE``):
+    measured 15 s instead of 5 s per start. Hash-checked ones stay valid.
+    """
+    import compileall
+    import py_compile
+
+    compileall.compile_dir(str(home), quiet=2, workers=1,
+                           invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
 
 
 def _elf_deps(files: Iterable[Path]) -> dict[str, Path]:
@@ -204,19 +215,9 @@ def collect_runtime(modules: Iterable[str], packages: Iterable[str], dest: Path)
             if f.is_dir():
                 shutil.copytree(f, std_out / f.name, dirs_exist_ok=True,
                                 ignore=shutil.ignore_patterns("test", "tests", "idle_test",
-                                                              "*.pyc"))
-                for pc in f.rglob("__pycache__"):
-                    if "test" in pc.parts or "tests" in pc.parts:
-                        continue
-                    rel = pc.relative_to(f)
-                    for pyc in pc.glob(f"*.{sys.implementation.cache_tag}.pyc"):
-                        if ".opt-" not in pyc.name:
-                            _copy(pyc, std_out / f.name / rel / pyc.name)
+                                                              "__pycache__"))
             elif f.suffix == ".py":
                 _copy(f, std_out / f.name)
-                pyc = f.parent / "__pycache__" / f"{f.stem}.{sys.implementation.cache_tag}.pyc"
-                if pyc.is_file():
-                    _copy(pyc, std_out / "__pycache__" / pyc.name)
     # site-packages: every package folder a module was loaded from, whole
     copied = []
     for pkg in packages:
@@ -325,6 +326,7 @@ def _build_here(out: Path, n_max: int, compresslevel: int = 6) -> Path:
         modules = trace_modules(normal)
         home = root / HOME
         info = collect_runtime(modules, required, home)
+        _compile_home(home)
         _set_runpath(home)
         ver = f"{sys.version_info.major}.{sys.version_info.minor}"
         site = f"resources/{HOME}/lib/python{ver}/site-packages"

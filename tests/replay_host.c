@@ -7,7 +7,8 @@
  * stdin: n lines "y u_ref direction" (y, u_ref as C99 hex floats); stdout: n
  * lines of the Real outputs <vr_out>... (hex floats) after each fmi2DoStep.
  * Log lines go to stderr; the wall time of the n steps (set inputs, doStep,
- * get outputs) as "STEP_NS <ns>" to stderr.
+ * get outputs) as "STEP_NS <ns>" to stderr, and the CPU time of the process
+ * (all threads) over them as "STEP_CPU_NS <ns>".
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -64,7 +65,8 @@ int main(int argc, char **argv)
         if (scanf("%la %la %d", &in[2 * k], &in[2 * k + 1], &dir[k]) != 3) return 6;
     if (setup(c, 0, 0.0, 0.0, 0, 0.0) || enter(c) || leave(c)) return 5;
     const double dt = 0.0025;
-    struct timespec t0, t1;
+    struct timespec t0, t1, c0, c1;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
     clock_gettime(CLOCK_MONOTONIC, &t0);
     for (int k = 0; k < n; k++) {
         if (setr(c, vin, 2, &in[2 * k]) || seti(c, &vdir, 1, &dir[k])
@@ -72,12 +74,15 @@ int main(int argc, char **argv)
             return 7;
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c1);
     for (int k = 0; k < n; k++) {
         for (int j = 0; j < nout; j++) printf(j ? " %a" : "%a", all[(size_t)k * nout + j]);
         printf("\n");
     }
     fprintf(stderr, "STEP_NS %lld\n",
             (long long)(t1.tv_sec - t0.tv_sec) * 1000000000LL + (t1.tv_nsec - t0.tv_nsec));
+    fprintf(stderr, "STEP_CPU_NS %lld\n",
+            (long long)(c1.tv_sec - c0.tv_sec) * 1000000000LL + (c1.tv_nsec - c0.tv_nsec));
     if (term(c)) return 8;
     freei(c);
     return 0;

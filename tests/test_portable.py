@@ -318,7 +318,7 @@ def test_ecos_gets_the_log_line_when_the_build_python_is_hidden(fmu_dir, ctl, em
     """
     r = hidden_run([ecos_cli, "simulate", "--path", fmu_dir / f"{MI}.fmu", "--stepSize", repr(H), "--stopTime",
                     "0.01", "--noParallel", "-l", "debug"], hide=[ctl.env["python_home"]],
-                   empty=empty, env=clean_env(HOME=str(tmp_path)))
+                   empty=empty, env=clean_env(HOME=str(tmp_path)), cwd=tmp_path)
     out = r.stdout + r.stderr
     assert "Fatal Python error" not in out, out[-3000:]
     assert "fmi2Error sac-fmu: libpython 3.11 not found" in out, out[-3000:]
@@ -464,6 +464,11 @@ def test_standalone_carries_its_runtime_and_no_build_paths(standalone, ctl):
     for pkg in ("numpy", "scipy", "pythonfmu"):
         assert (home / "lib" / f"python{ver}" / "site-packages" / pkg / "__init__.py").is_file()
     assert standalone.env["standalone"] is True
+    # the bundled .pyc are hash-checked (PEP 552 flags 0b11): unzipping resets
+    # the sources' mtimes, which would make timestamp-checked ones all stale
+    pycs = list((home / "lib").rglob("*.pyc"))
+    assert len(pycs) > 500
+    assert {int.from_bytes(p.read_bytes()[4:8], "little") for p in pycs} == {3}
     # the loader records no absolute path of the build machine
     loader = (standalone.dir / "binaries" / "linux64" / f"lib{MI}_pyload.so").read_bytes()
     for p in (ctl.env["python_home"], *ctl.env["site_packages"]):
