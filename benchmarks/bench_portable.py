@@ -29,9 +29,61 @@ import zipfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
 
 MI = "SupervisoryAdaptiveController"
+H = 0.0025
+
+
+class Unzipped:
+    """An unzipped FMU: front binary, resource URI, GUID, recorded build environment."""
+
+    def __init__(self, fmu: Path, dest: Path):
+        from fmpy import read_model_description
+
+        with zipfile.ZipFile(fmu) as z:
+            z.extractall(dest)
+        md = read_model_description(str(fmu))
+        self.dir, self.guid = dest, md.guid
+        self.so = dest / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+        self.uri = (dest / "resources").as_uri()
+        self.env = json.loads((dest / "resources" / f"{MI}_buildenv.json").read_text())
+
+
+def clean_env() -> dict:
+    """Environment of a host that knows nothing of the build's Python."""
+    import os
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", "LD_PRELOAD", "PYTHONHOME", "VIRTUAL_ENV")
+           and not k.startswith("PYENV")}
+    env["PATH"] = "/usr/bin:/bin"
+    return env
+
+
+def reference_inputs(md, n: int) -> list:
+    """(y, u_ref, direction) of a Python closed loop: the FMU's start values, extended
+    preset, a +X move, a stop, a -X move and a stop; the plant steps with the u of
+    the previous sample."""
+    from controller import SupervisoryAdaptiveController
+    from plant_models import PRESETS, CMMPlant, PlantParameters
+
+    params = {}
+    for v in md.modelVariables:
+        if v.causality == "parameter":
+            params[v.name] = (float(v.start) if v.type == "Real" else int(v.start)
+                              if v.type == "Integer" else v.start in (True, "true", "1", 1))
+    ctl = SupervisoryAdaptiveController(**params)
+    plant = CMMPlant(PlantParameters(arm_extension=PRESETS["extended"]))
+    q = n // 4
+    y, u, rows = float(plant.outputs().y), 0.0, []
+    for k in range(n):
+        ur = 0.0 if k < 10 else 1.0 if k < q else 0.0 if k < 2 * q else -1.0 if k < 3 * q else 0.0
+        d = int((ur > 0) - (ur < 0))
+        rows.append((y, ur, d))
+        out = ctl.step(y, ur, d)
+        y = float(plant.step(u, H).y)
+        u = out["u"]
+    return rows
 
 
 def unpacked_bytes(fmu: Path) -> int:
@@ -48,8 +100,6 @@ def main(argv=None) -> int:
     ap.add_argument("--hidden", action="store_true",
                     help="run the standalone FMU with the build Python and venv hidden")
     args = ap.parse_args(argv)
-
-    from test_portable import Unzipped, clean_env, reference_inputs
 
     from fmpy import read_model_description
 
@@ -73,7 +123,7 @@ def main(argv=None) -> int:
         host = td / "replay"
         subprocess.run([shutil.which("gcc") or "gcc", "-O2", "-o", str(host),
                         str(ROOT / "tests" / "replay_host.c"), "-ldl"], check=True)
-        rows, _ = reference_inputs(read_model_description(str(normal.dir)), args.steps)
+        rows = reference_inputs(read_model_description(str(normal.dir)), args.steps)
         text = "".join(f"{float(y).hex()} {float(ur).hex()} {int(d)}\n" for y, ur, d in rows)
         empty = td / "empty"
         empty.mkdir()
