@@ -5,7 +5,9 @@ call of :meth:`~SupervisoryAdaptiveController.step` per sample runs them in
 the order of the paper's steps:
 
 0. :class:`~controller.supervision.StuckMonitor`: a measurement repeating
-   bit-exactly freezes estimation, the mean and the model (``u = u_s``).
+   bit-exactly freezes estimation, the mean and the model (``u = u_s``);
+   so does every sample of a communication step of several sample periods
+   (:meth:`~SupervisoryAdaptiveController.step_held`, inputs held).
    :class:`~controller.supervision.MoveEvents`: move events (they open the
    estimation window) and reversals (known abrupt changes).
 1. :class:`~controller.supervision.MeasurementMean` (eq. 11) and
@@ -77,7 +79,7 @@ from controller.parameters import ControllerParameters
 from controller.part import Part
 from controller.predictive import KalmanFilter
 from controller.safety import SafetySettings, SafetySupervisor
-from controller.validation import check_sample
+from controller.validation import check_int, check_sample
 from controller.supervision import (ChangeDetection, DirectionMemory, MeanStepDetector,
                                     MeasurementMean, MoveEvents, ReferenceRule, StuckMonitor,
                                     TransientSupervisor)
@@ -296,6 +298,61 @@ class SupervisoryAdaptiveController:
             "cusum_high": change.cusum.high, "cusum_low": change.cusum.low, "mode": tr.mode,
             "y_pred2_arx": y2_arx + noise_mean,
         }
+
+    def step_held(self, y: float, u_ref: float, direction: int, samples: int) -> dict[str, Any]:
+        """Run ``samples`` samples with the inputs held (a coarse communication step).
+
+        A master whose communication step is ``samples`` sample periods gives
+        one value of each input per step, held over it.  Held values are not
+        measurements: a held ``y`` is one sample of a signal that vibrates at
+        20-35 Hz, and the master holds the command over the step too, so an
+        ARX model fitted to these data would not be a model of the plant.
+        Every sample of such a step is therefore supervised like a stuck
+        measurement (:class:`~controller.supervision.StuckMonitor`): nothing
+        is estimated (identifier, order test, measurement mean and change
+        tests are not fed), the model in use is held, the Kalman filter only
+        predicts, ``u = u_s`` and ``mode = 0``.  The reference rule (moving
+        average and eq. 15) runs at the sample rate, so the reference reaches
+        the servo as with one-sample steps.  When one-sample steps resume,
+        estimation and control come back after the monitor's hold-off of
+        ``n_max + 3`` samples (the history depth: no held value is left in
+        the regressors or the Kalman rebuild).  ``samples = 1`` is exactly
+        :meth:`step`.
+
+        Parameters
+        ----------
+        y : float
+            Measured vibration at the start of the step (V).
+        u_ref : float
+            Reference command of the motion program, held over the step (V).
+        direction : int
+            Direction of travel (+1, -1, 0 at rest), held over the step.
+        samples : int
+            Number of sample periods of the step, >= 1.
+
+        Returns
+        -------
+        dict
+            The outputs of the last sample of the step (as :meth:`step`).
+
+        Raises
+        ------
+        TypeError, ValueError
+            ``samples`` not an integer >= 1, or inputs rejected by
+            :meth:`step` (the state is left unchanged).
+        """
+        samples = check_int("samples", samples, 1)
+        if samples == 1:
+            return self.step(y, u_ref, direction)
+        y, u_ref, direction = check_sample(y, u_ref, direction)   # before any change
+        stuck = self.stuck
+        stuck.held = True
+        try:
+            for _ in range(samples):
+                out = self.step(y, u_ref, direction)
+        finally:
+            stuck.held = False
+        return out
 
     # ------------------------------------------------------------- accessors
     @property

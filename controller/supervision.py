@@ -56,6 +56,11 @@ class StuckMonitor(Part):
     again, so that no frozen sample is left in the regressors or in the data
     of the Kalman rebuild.  ``stuck_samples = 0`` turns it off.
 
+    The samples of a communication step of several sample periods
+    (:meth:`controller.sac.SupervisoryAdaptiveController.step_held`, inputs
+    held by the master) are supervised the same way, whatever
+    ``stuck_samples``: a held value is not a measurement.
+
     Attributes
     ----------
     stuck : bool
@@ -68,6 +73,9 @@ class StuckMonitor(Part):
         Consecutive exact repeats.
     hold : int
         Hold-off samples left.
+    held : bool
+        The current sample is a held copy of the inputs (set by ``step_held``
+        for the duration of the call only, so not part of the state).
     """
 
     FIELDS = ("y_prev", "same_run", "stuck", "hold", "resume")
@@ -80,20 +88,30 @@ class StuckMonitor(Part):
         self.stuck = False
         self.hold = 0
         self.resume = False
+        self.held = False
 
     def update(self, y: float, first: bool, in_control: bool) -> bool:
         """One measurement ``y`` (V); ``first``: the first sample; ``in_control``: the
         controller is in mode 1 with a validated model.  Returns True on the sample
         the supervision ends."""
+        if self.held:
+            # a held copy of the inputs (a communication step of several samples)
+            self.y_prev = y
+            self.same_run = 0
+            if not self.stuck:
+                self.stuck = True
+                self.resume = in_control
+            self.hold = self.hold_samples
+            return False
         n = self.samples
-        if n == 0:
+        if n == 0 and not self.stuck:
             return False
         if not first and y == self.y_prev:
             self.same_run += 1
         else:
             self.same_run = 0
         self.y_prev = y
-        if self.same_run >= n:
+        if n and self.same_run >= n:
             if not self.stuck:
                 self.stuck = True
                 self.resume = in_control

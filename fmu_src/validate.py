@@ -16,9 +16,9 @@
    log line, the state unchanged, the process alive;
 7. two instances stepped alternately in one process: each equals the run of a
    single instance;
-8. for an FMU that cannot handle variable step sizes: a step of twice the
-   default step is refused with a non-OK status and a log line naming both
-   step sizes;
+8. for an FMU that cannot handle variable step sizes: a step of 1.5 times
+   the default step (not a whole multiple of it) is refused with a non-OK
+   status and a log line naming both step sizes;
 9. the same run in libcosim (libcosimpy, fixed step in integer ns), with the
    outputs compared with fmpy's.
 
@@ -297,7 +297,7 @@ def check_two_instances(s: _Session, first: list) -> Check:
 
 
 def check_fixed_step(s: _Session) -> Check | None:
-    """8. a fixed-step FMU refuses a step of two sample periods, naming both (None: not fixed-step)."""
+    """8. a fixed-step FMU refuses a step of 1.5 sample periods (not a whole multiple), naming both (None: not fixed-step)."""
     from fmpy.fmi1 import FMICallException
 
     if str(s.md.coSimulation.canHandleVariableCommunicationStepSize).lower() != "false":
@@ -306,12 +306,12 @@ def check_fixed_step(s: _Session) -> Check | None:
     with s.new("validate_e") as f:
         nlog = len(s.logs)
         try:
-            f.fmu.doStep(0.0, 2 * h)
+            f.fmu.doStep(0.0, 1.5 * h)
             refused = False
         except FMICallException:
             refused = True
-        named = any(repr(h) in m and repr(2 * h) in m for _, m in s.logs[nlog:])
-    return Check("communication step other than the sample period refused", refused and named,
+        named = any(repr(h) in m and repr(1.5 * h) in m for _, m in s.logs[nlog:])
+    return Check("communication step not a multiple of the sample period refused", refused and named,
                  f"refused={refused}, log names both steps={named}")
 
 

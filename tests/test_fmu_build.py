@@ -8,7 +8,6 @@ bytes for the codec's bit-exactness.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 import xml.etree.ElementTree as ET
@@ -92,14 +91,15 @@ def test_model_description_units_descriptions_structure(fmu_dir, name):
     assert sorted(int(u.get("index")) for u in ms.find("Outputs")) == outputs
     assert sorted(int(u.get("index")) for u in ms.find("InitialUnknowns")) == outputs
     # start values: bit-exact PlantParameters defaults, arm_extension preset
-    defaults = PlantParameters()
-    for f in dataclasses.fields(PlantParameters):
-        if f.name in by_name and f.name != "arm_extension":
-            el = list(by_name[f.name][1])[0]
-            assert type(getattr(defaults, f.name))(el.get("start")) == getattr(defaults, f.name)
+    # (every parameter by its FMI name: per-mode fields as field[1].., filter_type as its code)
+    defaults = PlantParameters().to_fmi()
+    for fmi_name, value in defaults.items():
+        if fmi_name != "arm_extension":
+            el = list(by_name[fmi_name][1])[0]
+            assert type(value)(el.get("start")) == value, fmi_name
     ext = float(by_name["arm_extension"][1].find("Real").get("start"))
     preset = name.split("_", 1)[1] if "_" in name else None
-    assert ext == (PRESETS[preset] if preset else defaults.arm_extension)
+    assert ext == (PRESETS[preset] if preset else defaults["arm_extension"])
 
 
 @pytest.mark.parametrize("name", PLANTS)
@@ -157,17 +157,18 @@ def test_binary_is_patched_for_non_python_hosts(fmu_dir):
     pe = Path(sys.executable).parent / "patchelf"
     if not pe.is_file() or shutil.which("gcc") is None:
         pytest.skip("patchelf or gcc not available: FMUs work in Python hosts only")
-    # the pythonfmu binary sits behind the status forwarder (FmuSpec.error_status)
-    inner = "binaries/linux64/libCMMPlant_mid_pythonfmu.so"
+    # the C front binary (status forwarder + loader) sits before the pythonfmu
+    # binary; none of the three is linked to libpython: the loader library
+    # checks and loads it in fmi2Instantiate (see tests/test_portable.py)
+    names = ["CMMPlant_mid.so", "libCMMPlant_mid_pythonfmu.so", "libCMMPlant_mid_pyload.so"]
     with zipfile.ZipFile(fmu_dir / "CMMPlant_mid.fmu") as z:
-        assert "binaries/linux64/CMMPlant_mid.so" in z.namelist()
-        z.extract(inner, fmu_dir / "x")
-        assert "binaries/linux64/libCMMPlant_mid_pyload.so" in z.namelist()
-    so = fmu_dir / "x" / inner
-    needed = subprocess.run([pe, "--print-needed", so], capture_output=True, text=True).stdout
-    rpath = subprocess.run([pe, "--print-rpath", so], capture_output=True, text=True).stdout
-    assert "libCMMPlant_mid_pyload.so" in needed.split()
-    assert rpath.strip() == "$ORIGIN"
+        for n in names:
+            z.extract(f"binaries/linux64/{n}", fmu_dir / "x")
+    for n in names:
+        so = fmu_dir / "x" / "binaries" / "linux64" / n
+        needed = subprocess.run([pe, "--print-needed", so], capture_output=True,
+                                text=True).stdout
+        assert needed.strip() and "libpython" not in needed, (n, needed)
 
 
 # the presets share all code with CMMPlant: validate two of the four (time budget)
@@ -404,11 +405,12 @@ def test_toy_fmu_fixed_step_arrays_and_nested_state(toy_fmu):
                 f.fmu.getInteger([vr["count"]])[0], f.fmu.getBoolean([vr["positive"]])[0])
 
     try:
-        # a step other than the sample period is refused, naming both values
+        # a step that is not a whole multiple of the sample period is refused,
+        # naming both values
         n0 = len(f.logs)
         with pytest.raises(FMICallException):
-            f.fmu.doStep(0.0, 0.005)
-        assert any("0.005" in m and "0.0025" in m for _, m in f.logs[n0:])
+            f.fmu.doStep(0.0, 0.00375)
+        assert any("0.00375" in m and "0.0025" in m for _, m in f.logs[n0:])
         # an exception inside the model does not cross the FMI boundary
         # (pythonfmu would turn it into fmi2Fatal and free the instance):
         # logged, doStep refused with fmi2Discard, the instance keeps working
@@ -438,6 +440,42 @@ def test_toy_fmu_fixed_step_arrays_and_nested_state(toy_fmu):
         prev = s
     assert out + tail == ref
     assert again == tail and again2 == tail
+
+
+def test_toy_fmu_step_of_m_sample_periods_runs_m_samples_with_inputs_held(toy_fmu):
+    from fmpy.fmi1 import FMICallException
+
+    from test_fmu_plant import Fmu
+
+    f = Fmu(toy_fmu, "toy_multi")
+    vr = f.vr
+    h = 0.0025
+    try:
+        f.fmu.setReal([vr["x"]], [0.5])
+        f.fmu.setInteger([vr["direction"]], [1])
+        f.fmu.doStep(0.0, 3 * h)                 # three samples, x held
+        first = f.fmu.getReal([vr["s"], vr["a[1]"], vr["a[2]"]]), \
+            f.fmu.getInteger([vr["count"]])[0]
+        f.fmu.setReal([vr["x"]], [-1.0])
+        # the second step from fmpy-like time arithmetic: a few ulps off 2 periods
+        t = 3 * h
+        f.fmu.doStep(t, (t + 2 * h) - t)
+        second = f.fmu.getReal([vr["s"], vr["a[1]"], vr["a[2]"]]), \
+            f.fmu.getInteger([vr["count"]])[0]
+        # a step that is not a multiple is refused after multi-sample steps too
+        with pytest.raises(FMICallException):
+            f.fmu.doStep(5 * h, 1.5 * h)
+    finally:
+        f.close()
+    # reference: the recurrence written out, 3 samples of x = 0.5 then 2 of -1.0
+    xs = [0.5] * 3 + [-1.0] * 2
+    s_hist = []
+    s = 0.0
+    for x in xs:
+        s += 0.5 * x
+        s_hist.append(s)
+    assert first == ([s_hist[2], s_hist[2], s_hist[1]], 3)
+    assert second == ([s_hist[4], s_hist[4], s_hist[3]], 5)
 
 
 def test_toy_fmu_passes_the_validator(toy_fmu):
