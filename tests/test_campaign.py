@@ -328,51 +328,6 @@ def test_scheduler_and_workers_as_subprocesses_survive_a_killed_worker(sac_dist,
 
 # ------------------------------------------------------------------ the plant family
 
-#: The family table drawn directly (the shared definition, in its order).
-_FAMILY = [
-    ("arm_extension", "u", 0.0, 1.0, None),
-    ("arm_extension_end", "drift", -0.3, 0.3, None),
-    *[(f"arm_mode_frequencies_extended[{i}]", "lu", 0.75, 1.3, "default") for i in range(1, 5)],
-    *[(f"arm_mode_damping[{i}]", "lu", 0.005, 0.04, None) for i in range(1, 5)],
-    ("arm_mode_participation[1]", "u", 0.9, 1.5, None),
-    *[(f"arm_mode_participation[{i}]", "u", 0.03, 0.3, None) for i in range(2, 5)],
-    ("drive_mode_frequency", "u", 24.0, 40.0, None),
-    ("drive_mode_damping", "lu", 0.01, 0.04, None),
-    ("drive_mode_participation", "u", 0.0, 0.25, None),
-    ("servo_frequency", "u", 8.0, 20.0, None),
-    ("servo_damping", "u", 0.6, 1.0, None),
-    ("servo_gain", "u", 0.035, 0.07, None),
-    ("servo_delay", "u", 0.001, 0.006, None),
-    ("filter_cutoff", "u", 40.0, 60.0, None),
-    ("filter_order", "choice", (2, 4), None, None),
-    ("accelerometer_sensitivity", "lu", 0.5, 2.0, None),
-    ("sensor_bias", "u", -0.05, 0.05, None),
-    ("noise_std", "lu", 0.0005, 0.005, None),
-]
-
-
-def _family_reference(index: int, family_seed: int) -> dict:
-    from plant_models import PlantParameters
-
-    d = PlantParameters()
-    rng = np.random.default_rng([family_seed, index])
-    out = {}
-    for name, kind, a, b, scale in _FAMILY:
-        if kind == "u":
-            v = rng.uniform(a, b)
-        elif kind == "lu":
-            v = math.exp(rng.uniform(math.log(a), math.log(b)))
-        elif kind == "drift":
-            v = min(max(out["arm_extension"] + rng.uniform(a, b), 0.0), 1.0)
-        else:
-            v = a[int(rng.integers(len(a)))]
-        if scale:
-            field, i = name[:-3], int(name[-2])
-            v *= getattr(d, field)[i - 1]
-        out[name] = v
-    return out
-
-
 def _family_fmu_variables() -> FmuVariables:
     """The plant FMU's parameters as the family needs them (declared by the plant table)."""
     import dataclasses
@@ -396,7 +351,9 @@ def _family_fmu_variables() -> FmuVariables:
     return FmuVariables(Path("CMMPlant.fmu"), "0" * 64, params, ())
 
 
-def test_family_spec_draws_the_shared_family_table(sac_dist):
+def test_family_spec_draws_the_same_plants_as_sample_family_plant(sac_dist):
+    """campaigns/family.toml against plant_models.family (a second implementation)."""
+    from plant_models.family import FAMILY_TABLE, draw_family_plant, sample_family_plant
     from sac_fmu.campaign.spec import read_fmu_variables
 
     spec = load_spec(ROOT / "campaigns" / "family.toml")
@@ -404,19 +361,85 @@ def test_family_spec_draws_the_shared_family_table(sac_dist):
     ctrl = read_fmu_variables(sac_dist / "SupervisoryAdaptiveController.fmu")
     runs = expand_runs(spec, _family_fmu_variables(), ctrl)
     assert len(runs) == spec.plants * len(spec.seeds)
-    by_plant = {r.labels["plant_index"]: r for r in runs}
-    for index in (0, 1, 7, 199):
-        ref = _family_reference(index, spec.family_seed)
-        got = by_plant[index].labels
-        for name, v in ref.items():
-            assert got[name] == pytest.approx(v, rel=1e-15, abs=0), name
-        assert by_plant[index].config["drift"] == {"arm_extension": got["arm_extension_end"]}
-    # every draw lies in its range
-    for name, kind, a, b, scale in _FAMILY:
-        vals = np.array([r.labels[name] for r in runs], dtype=float)
-        if kind == "choice":
-            assert set(vals) == set(a), name
-        elif kind == "drift":
-            assert np.all((vals >= 0) & (vals <= 1))
-        elif scale is None:
-            assert np.all((vals >= a) & (vals <= b)), name
+    drawn = [n for n in runs[0].labels if n not in ("plant_index", "seed", "arm_extension_end")]
+    assert drawn == [r.name for r in FAMILY_TABLE if r.name != "arm_extension_drift"]
+    for run in runs:
+        i = run.labels["plant_index"]
+        ref = sample_family_plant(i, spec.family_seed)
+        got = {n: run.labels[n] for n in drawn}
+        assert got == ref, i  # bit for bit
+        assert run.labels["arm_extension_end"] == \
+            draw_family_plant(i, spec.family_seed).arm_extension_final
+        assert run.config["drift"] == {"arm_extension": run.labels["arm_extension_end"]}
+        assert {k: run.config["plant"][k] for k in drawn} == ref
+
+
+def test_drift_schedule_equals_the_family_extension_schedule():
+    from plant_models.family import extension_schedule
+    from sac_fmu.campaign.runner import _Stepper
+
+    for a, b, n in ((0.2, 0.5, 1000), (0.9, 1.0, 2160), (0.6, 0.3, 777), (1.0, 0.0, 41)):
+        st = _Stepper({"arm_extension": (a, b)}, n, 40, math.inf)
+        ours = np.array([st.value(a, b, k) for k in range(n)])
+        assert np.allclose(ours, extension_schedule(a, b, n, every=40), rtol=0, atol=1e-15)
+
+        class Plant:
+            values: list = []
+
+            def set(self, v):
+                self.values.append((k, v["arm_extension"]))
+
+        p = Plant()
+        for k in range(n):
+            st(k, p)
+        assert [k for k, _ in p.values] == list(range(0, n, 40))  # set once per block
+        assert all(v == ours[k] for k, v in p.values)
+
+
+def test_fault_runs_against_the_faults_scenario(sac_dist, tmp_path):
+    """A sensor-stuck campaign run against scenarios.faults' own fault run and reference."""
+    from scenarios import cosim
+    from scenarios import faults as F
+    from scenarios.closed_loop import repeat_program
+    from scenarios.metrics import EVENT_NAMES, performance_index
+    from scenarios.motion import MotionProgram
+
+    spec = tmp_path / "f.toml"
+    spec.write_text("""
+[campaign]
+cycles = 3
+[motion]
+move = 0.65
+rest = 0.65
+lead = 0.05
+[baseline]
+ramp_samples = [1]
+[plant]
+arm_extension = 1.0
+[fault]
+kind = "sensor stuck"
+cycle = 2
+""")
+    res = run_campaign(spec, tmp_path / "out", sac_dist, workers=0, stream=None, plots=False)
+    assert res.failed == 0 and len(res.rows) == 12
+    one = MotionProgram.standard(move=0.65, rest=0.65, lead=0.05)
+    prog, _ = repeat_program(one, 3)
+    n1 = len(one.u_ref)
+    named = MotionProgram(u_ref=prog.u_ref, direction=prog.direction,
+                          events={f"c{c + 1} {e}": c * n1 + one.events[e]
+                                  for c in range(3) for e in EVENT_NAMES})
+    fault = F.faults_for(named, 1)[0]
+    assert fault.name == "sensor stuck"
+    values = cosim.controller_start_values("default")
+    r_fault = F._run_one(sac_dist, named, fault, 0, 1.0, values, None)
+    r_ref = F._run_one(sac_dist, named, None, 0, 1.0, values, None)
+    for row in res.rows:
+        k0 = named.events[f"c{row['cycle']} {row['event']}"]
+        jf, jr = performance_index(r_fault["y"], k0), performance_index(r_ref["y"], k0)
+        assert math.isclose(row["J_fault"], jf, rel_tol=1e-9)
+        assert math.isclose(row["fault_ratio"], jf / jr, rel_tol=1e-7)
+        assert math.isclose(row["J_with"], jr, rel_tol=1e-7)
+    assert {r["fault_window"] for r in res.rows if r["cycle"] == 1} == {"before"}
+    assert [r["fault_window"] for r in res.rows if r["cycle"] == 2][0] == "during"
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "## Faults" in summary and "| sensor stuck |" in summary

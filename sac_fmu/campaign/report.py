@@ -43,7 +43,9 @@ def result_rows(runs: Sequence[RunSpec], results: Mapping[str, dict]) -> list[di
         tail = {"wall_time": res["wall_time"], "status": res["status"]}
         if res["status"] == "ok" and res["rows"]:
             for m in res["rows"]:
-                rows.append({**base, **{c: m.get(c) for c in METRIC_COLUMNS[:-2]}, **tail})
+                extra = {c: v for c, v in m.items() if c not in METRIC_COLUMNS}
+                rows.append({**base, **{c: m.get(c) for c in METRIC_COLUMNS[:-2]}, **extra,
+                             **tail})
         else:
             empty = {c: (math.nan if c not in ("event", "phase") else "")
                      for c in METRIC_COLUMNS[:-2]}
@@ -190,6 +192,8 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
                           f"`{reproduce_command(spec_path, r['run'])}`"])
         lines += _md(["run", "event", "improvement", "vs ff", "ramp", "parameters", "reproduce"],
                      wrows)
+    lines += _grid_section(ok, runs)
+    lines += _fault_section(ok)
     if failed:
         lines += ["", "## Failed runs", ""]
         lines += _md(["run", "status", "reproduce"],
@@ -202,6 +206,56 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
     text = "\n".join(lines) + "\n"
     (Path(out) / "summary.md").write_text(text)
     return text
+
+
+def _grid_section(ok: Sequence[dict], runs: Sequence[RunSpec]) -> list[str]:
+    """J improvement per value of each swept parameter (few distinct values)."""
+    if not ok or not runs:
+        return []
+    out: list[str] = []
+    for col in runs[0].labels:
+        if col in ("seed", "plant_index") or col.endswith("_end"):
+            continue
+        values = list(dict.fromkeys(r.labels[col] for r in runs))
+        if not 1 < len(values) <= 12 or len(values) == len(runs):
+            continue
+        if not out:
+            out = ["", "## By swept parameter", "",
+                   "J improvement with control against none over the events of each value "
+                   "(warm cycles where there are any).", ""]
+        tab = []
+        for v in values:
+            sel = [r for r in ok if r.get(col) == v]
+            warm = [r for r in sel if r["phase"] == "warm"] or sel
+            d = distribution(r["improvement"] for r in warm)
+            mean = float(np.nanmean([r["improvement"] for r in warm])) if warm else math.nan
+            tab.append([f"{col} = {_short(v)}", d["n"], _pct(mean), _pct(d["min"]),
+                        _pct(d["p10"]), _pct(d["p50"]),
+                        f"{1e3 * np.nanmax([r['motion_delay'] for r in warm]):.1f}"])
+        out += _md(["value", "events", "mean", "min", "p10", "median", "max delay (ms)"], tab)
+        out.append("")
+    return out
+
+
+def _fault_section(ok: Sequence[dict]) -> list[str]:
+    """Recovery per fault (rows with a ``fault`` column)."""
+    rows = [r for r in ok if r.get("fault")]
+    if not rows:
+        return []
+    out = ["", "## Faults", "",
+           "Recovered: every event window starting 2 s or more after the fault's end has "
+           "|J_fault / J_ref - 1| <= 20%, and u within its limits.", ""]
+    tab = []
+    for name in dict.fromkeys(r["fault"] for r in rows):
+        sel = [r for r in rows if r["fault"] == name]
+        by_run = {r["run"]: r["recovered"] for r in sel}
+        dev = [abs(r["fault_ratio"] - 1) for r in sel if r["fault_window"] == "after"]
+        tab.append([name, f"{sum(by_run.values())}/{len(by_run)}",
+                    _pct(float(np.median(dev))) if dev else "n/a",
+                    _pct(max(dev)) if dev else "n/a"])
+    out += _md(["fault", "runs recovered", "median abs(J/J_ref - 1) after",
+                "worst abs(J/J_ref - 1) after"], tab)
+    return out
 
 
 def _short(v) -> str:

@@ -22,8 +22,9 @@ master, on the same plant (same parameters, same noise seed, same drift):
 Every cycle of the motion program is measured on its own (its record cut
 out, the events of one program): cycle 1 is the cold start, cycles 2+ warm.
 A drifting parameter (``arm_extension``) moves linearly from its start to its
-final value over the run, updated every ``drift_step`` seconds (each new
-value rediscretises the plant, so it is not changed every sample).
+final value over the run, held over blocks of ``drift_step`` seconds (0.1 s:
+each new value rediscretises the plant, so it is not changed every sample),
+each block at the linear value of its middle.
 
 The function never raises for a failed run: an FMI error, a timeout, a
 non-finite output or any other exception is returned as the run's status.
@@ -109,7 +110,12 @@ def _master():
 
 
 class _Stepper:
-    """``on_step`` of the master: drift of tunable parameters and the wall-time limit."""
+    """``on_step`` of the master: drift of tunable parameters and the wall-time limit.
+
+    A drift from ``a`` to ``b`` over ``n`` samples is held over blocks of
+    ``every`` samples, each at the linear value of its middle sample
+    (the schedule of :func:`plant_models.family.extension_schedule`).
+    """
 
     def __init__(self, drift: Mapping[str, tuple[float, float]], n: int, every: int,
                  deadline: float):
@@ -118,14 +124,20 @@ class _Stepper:
         self.every = max(1, every)
         self.deadline = deadline
 
+    def value(self, a: float, b: float, k: int) -> float:
+        """The drifting value over the block of sample ``k``."""
+        mid = (k // self.every) * self.every + (self.every - 1) / 2.0
+        frac = min(max(mid / max(self.n - 1, 1), 0.0), 1.0)
+        # between the two ends (both within the variable's range), rounding included
+        return min(max(a + (b - a) * frac, min(a, b)), max(a, b))
+
     def __call__(self, k: int, plant, controller=None) -> None:
         if k % self.every:
             return
         if time.perf_counter() > self.deadline:
             raise RunTimeout(f"run exceeded its time limit at sample {k} of {self.n}")
         if self.drift:
-            frac = k / max(1, self.n - 1)
-            plant.set({name: a + (b - a) * frac for name, (a, b) in self.drift.items()})
+            plant.set({name: self.value(a, b, k) for name, (a, b) in self.drift.items()})
 
 
 def _check_finite(label: str, result: Mapping[str, np.ndarray]) -> None:
@@ -172,7 +184,7 @@ def execute_run(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
 def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
               t0: float) -> tuple[list[dict], int]:
     from scenarios.closed_loop import repeat_program
-    from scenarios.metrics import EVENT_NAMES, compare_runs, improvement
+    from scenarios.metrics import EVENT_NAMES, J_SAMPLES, compare_runs, improvement
     from scenarios.motion import MotionProgram
 
     cosim = _master()
@@ -187,7 +199,7 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     plant_start = dict(config["plant"])
     drift = {name: (float(plant_start[name]), float(end))
              for name, end in config.get("drift", {}).items()}
-    every = int(round(float(config.get("drift_step", 0.05)) / h))
+    every = int(round(float(config.get("drift_step", 0.1)) / h))
     stepper = _Stepper(drift, n, every, t0 + float(config["timeout"]))
     plant_path = Path(fmu_paths["plant"])
     ctrl_path = Path(fmu_paths["controller"])
@@ -243,7 +255,6 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
         for e in EVENT_NAMES:
             a, f, r = m_with[c][e], m_ff[c][e], m_ramp[c][e]
             k0 = c * n1 + one.events[e]
-            from scenarios.metrics import J_SAMPLES
             rows.append({
                 "event": e, "cycle": c + 1, "phase": "cold" if c == 0 else "warm",
                 "J_without": a["J_without"], "J_ff": f["J_with"], "J_with": a["J_with"],
@@ -257,8 +268,78 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
                 "motion_delay_ramp": r["motion_delay"], "ramp_samples": ramp_L,
                 "limit_samples": int(np.count_nonzero(at_limit[k0:k0 + J_SAMPLES])),
             })
+    if "fault" in config:
+        _fault_columns(rows, config, prog, one, with_, plant_start, cvals, stepper, h,
+                       plant_path, ctrl_path)
     for row in rows:
         for k, v in row.items():
             if isinstance(v, float) and math.isinf(v):
                 row[k] = float("nan")
     return rows, ramp_L
+
+
+def _fault_columns(rows: list[dict], config: Mapping[str, Any], prog, one, with_: dict,
+                   plant_start: dict, cvals: dict, stepper: _Stepper, h: float,
+                   plant_path: Path, ctrl_path: Path) -> None:
+    """Add the fault columns to ``rows``: the run again with the fault injected.
+
+    The fault (:func:`scenarios.faults.faults_for`, timed on start(+X) of the
+    fault cycle) is injected by the master's faulty link
+    (:class:`scenarios.faults.FaultyLink`); the reference is the run with
+    control (for the arm switch: the same run with the plant at the new arm
+    extension).  Columns: ``J_fault``, ``fault_ratio`` (J_fault / J_ref),
+    ``fault_window`` (``before``, ``during``: from the fault's start to its
+    end + 2 s, ``after``), ``recovered`` (every ``after`` window within 20% of
+    the reference and u within its limits: the criterion of
+    :mod:`scenarios.faults`).
+    """
+    from scenarios import faults as F
+    from scenarios.metrics import EVENT_NAMES, J_SAMPLES, performance_index
+    from scenarios.motion import MotionProgram
+
+    cosim = _master()
+    n1 = len(one.u_ref)
+    cycles = len(prog.u_ref) // n1
+    named = MotionProgram(u_ref=prog.u_ref, direction=prog.direction, sample_period=h,
+                          events={f"c{c + 1} {e}": c * n1 + one.events[e]
+                                  for c in range(cycles) for e in EVENT_NAMES})
+    spec = config["fault"]
+    fault = next(f for f in F.faults_for(named, int(spec["cycle"]) - 1) if f.name == spec["name"])
+    with cosim.FmuInstance(plant_path, "plant", plant_start) as p, \
+            cosim.FmuInstance(ctrl_path, "sac", cvals) as c:
+        link = F.FaultyLink(c, h, fault)
+
+        def on_step(k, plant, controller):
+            link.on_step(k, plant, controller)
+            stepper(k, plant, controller)
+
+        faulty = cosim.closed_loop(p, link, prog.u_ref, prog.direction, h,
+                                   record=("u_controller",), on_step=on_step)
+    _check_finite("fault run", faulty)
+    ref = with_
+    if fault.kind == "arm":
+        after_arm = {**plant_start, "arm_extension": fault.value}
+        with cosim.FmuInstance(plant_path, "plant", after_arm) as p, \
+                cosim.FmuInstance(ctrl_path, "sac", cvals) as c:
+            ref = cosim.closed_loop(p, c, prog.u_ref, prog.direction, h, record=(),
+                                    on_step=_Stepper({}, len(prog.u_ref), stepper.every,
+                                                     stepper.deadline))
+        _check_finite("arm reference", ref)
+    k_start, k_end = fault.samples(h)
+    deadline = k_end + int(round(F.RECOVERY_TIME / h))
+    u = faulty["u_controller"]
+    u_ok = bool(np.all(u >= float(cvals["u_min"])) and np.all(u <= float(cvals["u_max"])))
+    for row in rows:
+        k0 = (row["cycle"] - 1) * n1 + one.events[row["event"]]
+        jf = performance_index(faulty["y"], k0)
+        jr = performance_index(ref["y"], k0)
+        row["fault"] = fault.name
+        row["J_fault"] = jf
+        row["fault_ratio"] = jf / jr if jr > 0 else float("nan")
+        row["fault_window"] = ("before" if k0 + J_SAMPLES <= k_start else
+                               "after" if k0 >= deadline else "during")
+    after = [r["fault_ratio"] for r in rows if r["fault_window"] == "after"]
+    recovered = (len(after) >= 2 and u_ok
+                 and all(abs(x - 1.0) <= F.TOLERANCE for x in after))
+    for row in rows:
+        row["recovered"] = recovered

@@ -53,7 +53,11 @@ _CAMPAIGN_KEYS = {"name": str, "description": str, "plant_fmu": str, "cycles": i
                   "drift_step": float, "kind": str}
 _MOTION_KEYS = ("speed", "move", "rest", "lead")
 _BASELINE_KEYS = ("ramp_samples",)
-_SECTIONS = ("campaign", "motion", "baseline", "controller", "plant")
+_SECTIONS = ("campaign", "motion", "baseline", "controller", "plant", "fault")
+_FAULT_KEYS = ("kind", "cycle")
+#: Faults a campaign can inject (:func:`scenarios.faults.faults_for`, timed on
+#: start(+X) of the fault cycle).
+FAULT_NAMES = ("sensor stuck", "sensor bias step", "actuator saturation", "arm switch")
 _DIST_KEYS = ("dist", "low", "high", "values", "scale", "drift")
 
 
@@ -206,6 +210,8 @@ class CampaignSpec:
     plant: dict = field(default_factory=dict)
     controller_preset: str = "default"
     ramp_samples: tuple = (1, 10, 20, 30, 40, 50, 60)
+    faults: tuple = ()
+    fault_cycle: int = 3
 
 
 def _num(where: str, v: Any, kind: type) -> Any:
@@ -290,7 +296,7 @@ def load_spec(path: Path | str) -> CampaignSpec:
     timeout = c.get("timeout", 600.0)
     if not timeout > 0:
         raise SpecError(f"[campaign] timeout must be > 0 s, got {timeout!r}")
-    drift_step = c.get("drift_step", 0.05)
+    drift_step = c.get("drift_step", 0.1)
     if not drift_step > 0:
         raise SpecError(f"[campaign] drift_step must be > 0 s, got {drift_step!r}")
 
@@ -328,6 +334,22 @@ def load_spec(path: Path | str) -> CampaignSpec:
             plant[k] = _parse_distribution(f"[plant] {k}", v)
         else:
             plant[k] = _value_or_grid(f"[plant] {k}", v)
+    fault = doc.get("fault", {})
+    for k in fault:
+        if k not in _FAULT_KEYS:
+            raise _unknown("[fault]", k, _FAULT_KEYS)
+    kinds = fault.get("kind", [])
+    kinds = [kinds] if isinstance(kinds, str) else kinds
+    if fault and (not isinstance(kinds, list) or not kinds):
+        raise SpecError(f"[fault] kind must be a fault name or a list of them, got {kinds!r}")
+    for k in kinds:
+        if k not in FAULT_NAMES:
+            raise SpecError(f"[fault] kind: unknown fault {k!r}{_close(str(k), FAULT_NAMES)}; "
+                            f"expected one of {list(FAULT_NAMES)}")
+    fault_cycle = fault.get("cycle", 3)
+    if fault and not (isinstance(fault_cycle, int) and 1 <= fault_cycle < cycles):
+        raise SpecError(f"[fault] cycle must be an integer in [1, cycles - 1] = [1, {cycles - 1}]"
+                        f" (a cycle after the fault is measured), got {fault_cycle!r}")
     has_random = any(isinstance(v, Distribution) for v in plant.values())
     plants = c.get("plants", 1)
     if plants < 1:
@@ -340,7 +362,8 @@ def load_spec(path: Path | str) -> CampaignSpec:
         plant_fmu=c.get("plant_fmu", "CMMPlant.fmu"), cycles=cycles, seeds=tuple(seeds),
         plants=plants, family_seed=c.get("family_seed", 0), timeout=timeout,
         drift_step=drift_step, motion=motion, controller=controller, plant=plant,
-        controller_preset=preset, ramp_samples=ramps)
+        controller_preset=preset, ramp_samples=ramps, faults=tuple(kinds),
+        fault_cycle=fault_cycle)
 
 
 # ------------------------------------------------------------------ FMU variables
@@ -583,6 +606,8 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
         raise SpecError(f"[controller] preset: {exc}") from None
 
     # --- column names must not collide
+    if spec.faults:
+        grids.append(("fault", "fault", spec.faults))
     labels_seen: dict[str, str] = {}
     for sec, name, _ in grids:
         if name in labels_seen:
@@ -636,6 +661,7 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                                    for k, v in cvals.items()}
             cvals = ctrl_cache[key]
             mvals = {**motion_fixed, **g_motion}
+            g_fault = [v for (s, n, _), v in zip(grids, combo) if s == "fault"]
             for seed in spec.seeds:
                 config = {
                     "fmus": fmus,
@@ -648,6 +674,8 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                     "ramp_samples": list(spec.ramp_samples),
                     "timeout": spec.timeout,
                 }
+                if g_fault:
+                    config["fault"] = {"name": g_fault[0], "cycle": spec.fault_cycle}
                 labels: dict[str, Any] = {}
                 if spec.plants > 1:
                     labels["plant_index"] = p_index

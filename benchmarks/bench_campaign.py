@@ -1,0 +1,117 @@
+"""Campaign engine speed: a 48-run campaign serial against 2 Dask workers, and the engine's overhead.
+
+Three executions of the same 48-run campaign (24 drawn plants x 2 noise
+seeds, two short motion cycles, ramps of 1, 20 and 30 samples), each into a
+fresh folder, side by side in one process:
+
+1. ``serial``: every run in this process, in order, no Dask
+   (``--workers 0``);
+2. ``2 workers``: a LocalCluster of two single-threaded worker processes;
+3. ``1 worker``: a LocalCluster of one worker.
+
+Figures:
+
+* speed-up = wall time serial / wall time with 2 workers (cluster start-up
+  and the FMU transfer excluded, and included);
+* engine overhead per run, from the 1-worker execution: (wall time - start-up
+  - sum of the runs' own wall times measured inside the worker) / runs,
+  as a fraction of the mean run's wall time: what Dask adds per run
+  (serialisation, scheduling, result transfer, the client's bookkeeping).
+
+The rows of the three executions are checked equal (except ``wall_time``).
+
+Usage::
+
+    python benchmarks/bench_campaign.py [--dist dist] [--plants 24]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sac_fmu.campaign import run_campaign  # noqa: E402
+
+SPEC = """
+[campaign]
+name = "bench"
+plant_fmu = "CMMPlant.fmu"
+cycles = 2
+seeds = [0, 1]
+plants = {plants}
+family_seed = 11
+timeout = 600
+
+[motion]
+speed = 1.0
+move = 0.7
+rest = 0.7
+lead = 0.1
+
+[baseline]
+ramp_samples = [1, 20, 30]
+
+[plant]
+arm_extension = {{ dist = "uniform", low = 0.0, high = 1.0 }}
+servo_frequency = {{ dist = "uniform", low = 8.0, high = 20.0 }}
+drive_mode_frequency = {{ dist = "uniform", low = 24.0, high = 40.0 }}
+"""
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dist", default=str(ROOT / "dist"))
+    ap.add_argument("--plants", type=int, default=24, help="plants (x 2 seeds = runs)")
+    args = ap.parse_args()
+    if args.plants < 1:
+        raise SystemExit(f"--plants must be >= 1, got {args.plants}")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_campaign_"))
+    spec = tmp / "bench.toml"
+    spec.write_text(SPEC.format(plants=args.plants))
+    print(f"load average before: {_load()}", flush=True)
+    res = {}
+    for label, workers in (("serial", 0), ("2 workers", 2), ("1 worker", 1)):
+        t0 = time.perf_counter()
+        r = run_campaign(spec, tmp / label.replace(" ", "_"), args.dist, workers=workers,
+                         stream=None, plots=False)
+        wall = time.perf_counter() - t0
+        runs = {row["run"]: row["wall_time"] for row in r.rows}
+        res[label] = (wall, r.startup, sum(runs.values()), len(runs), r)
+        print(f"{label:10s}: {wall:7.1f} s for {len(runs)} runs (start-up {r.startup:.1f} s, "
+              f"sum of run times {sum(runs.values()):.1f} s), load {_load()}", flush=True)
+    strip = [[{k: v for k, v in row.items() if k != "wall_time"} for row in x[4].rows]
+             for x in res.values()]
+    assert strip[0] == strip[1] == strip[2], "rows differ between executions"
+    ws, _, sum_s, n, _ = res["serial"]
+    w2, s2, _, _, _ = res["2 workers"]
+    w1, s1, sum_1, _, _ = res["1 worker"]
+    print(f"speed-up serial / 2 workers: {ws / (w2 - s2):.2f}x without start-up, "
+          f"{ws / w2:.2f}x with start-up ({s2:.1f} s)")
+    over = (w1 - s1 - sum_1) / n
+    mean_run = sum_1 / n
+    print(f"engine overhead per run (1 worker): {1e3 * over:.0f} ms = "
+          f"{100 * over / mean_run:.1f}% of a run (mean run {mean_run:.2f} s); "
+          f"cluster start-up + FMU transfer {s1:.1f} s")
+    print(f"serial: mean run {sum_s / n:.2f} s, execution overhead "
+          f"{100 * (ws - sum_s) / ws:.1f}% (spec check, result files)")
+    print(f"rows identical in the three executions: yes ({len(strip[0])} rows)")
+
+
+if __name__ == "__main__":
+    main()
