@@ -19,6 +19,10 @@ Figures:
   (serialisation, scheduling, result transfer, the client's bookkeeping).
 
 The rows of the three executions are checked equal (except ``wall_time``).
+The CPU time of each run (of the thread that ran it) is printed beside the
+wall times: on a machine shared with other work, a run that waits for a core
+shows a wall time above its CPU time, which is the machine's load, not the
+engine's cost.
 
 Usage::
 
@@ -27,6 +31,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
@@ -92,9 +97,11 @@ def main() -> None:
                          stream=None, plots=False)
         wall = time.perf_counter() - t0
         runs = {row["run"]: row["wall_time"] for row in r.rows}
+        cpu = sum(x.get("cpu_time", math.nan) for x in r.results.values())
         res[label] = (wall, r.startup, sum(runs.values()), len(runs), r)
         print(f"{label:10s}: {wall:7.1f} s for {len(runs)} runs (start-up {r.startup:.1f} s, "
-              f"sum of run times {sum(runs.values()):.1f} s), load {_load()}", flush=True)
+              f"sum of run wall times {sum(runs.values()):.1f} s, of their CPU times "
+              f"{cpu:.1f} s), load {_load()}", flush=True)
     strip = [[{k: v for k, v in row.items() if k != "wall_time"} for row in x[4].rows]
              for x in res.values()]
     assert strip[0] == strip[1] == strip[2], "rows differ between executions"

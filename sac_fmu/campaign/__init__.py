@@ -47,6 +47,8 @@ class CampaignResult:
         Time to start or connect to the cluster and send the FMUs (s; 0 in process).
     rows : list of dict
         The result rows (as in ``results.csv``).
+    results : dict
+        Each run's recorded result by run id (as in ``runs.jsonl``).
     summary : str
         The text of ``summary.md``.
     """
@@ -59,6 +61,7 @@ class CampaignResult:
     elapsed: float
     startup: float
     rows: list
+    results: dict
     summary: str
 
 
@@ -165,10 +168,11 @@ def run_campaign(spec_path: Path | str, out: Path | str | None = None,
     report.write_parquet(out / "results.parquet", rows)
     elapsed = time.perf_counter() - t0
     summary = report.write_summary(out, spec.name, str(spec_path), runs, rows, elapsed,
-                                   plots=plots)
+                                   plots=plots, dist=str(dist))
     failed = sum(1 for r in runs if store.results.get(r.id, {}).get("status", "ok") != "ok")
     return CampaignResult(out, len(runs), len(todo), len(runs) - len(todo), failed, elapsed,
-                          startup, rows, summary)
+                          startup, rows, {r.id: store.results[r.id] for r in runs
+                                          if r.id in store.results}, summary)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

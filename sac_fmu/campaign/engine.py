@@ -151,8 +151,8 @@ def worker_run(config: dict, fmus: dict, run: str) -> dict:
     config : dict
         The run's configuration.
     fmus : dict
-        ``{"plant": (sha256, bytes), "controller": (sha256, bytes)}`` (the
-        bytes arrive through the scattered futures).
+        ``{"plant": (sha256, bytes), "controller": (sha256, bytes)}`` (Dask
+        replaces the scattered futures by the bytes on the worker).
     run : str
         The run's id.
     """
@@ -192,7 +192,7 @@ def run_dask(runs: Sequence[RunSpec], fmu_files: dict, store: ResultStore,
     own: list = []
     if client is None:
         if scheduler is None:
-            n = workers or os.cpu_count() or 1
+            n = workers or _cores()
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    dashboard_address=":0")
             own.append(cluster)
@@ -207,8 +207,7 @@ def run_dask(runs: Sequence[RunSpec], fmu_files: dict, store: ResultStore,
         for role, path in fmu_files.items():
             data = Path(path).read_bytes()
             digest = file_digest(path)
-            fut = client.scatter((digest, data), broadcast=True, hash=False)
-            scattered[role] = fut
+            scattered[role] = (digest, client.scatter(data, broadcast=True, hash=False))
         startup = time.perf_counter() - t0
         futures = {}
         for r in runs:
@@ -233,7 +232,21 @@ def run_dask(runs: Sequence[RunSpec], fmu_files: dict, store: ResultStore,
         return {"startup": startup}
     finally:
         for o in own:
-            o.close()
+            # every result is recorded by now: a slow shutdown (a loaded machine) must not
+            # fail the campaign
+            try:
+                o.close(timeout=60)
+            except Exception as exc:  # noqa: BLE001
+                print(f"warning: closing {type(o).__name__} failed: {type(exc).__name__}: "
+                      f"{exc}", file=sys.stderr)
+
+
+def _cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:
+        return os.cpu_count() or 1
 
 
 def pending(runs: Iterable[RunSpec], store: ResultStore, retry_failed: bool = False

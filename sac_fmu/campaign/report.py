@@ -125,17 +125,17 @@ def _ff_improvement(r: dict) -> float:
     return 1.0 - jf / jw
 
 
-def reproduce_command(spec_path: str, run: str, out: str | None = None) -> str:
-    """The command that reruns one run alone."""
+def reproduce_command(spec_path: str, run: str, dist: str | None = None) -> str:
+    """The command that reruns one run alone (``--dist`` when not the default)."""
     cmd = ["sac-fmu", "campaign", spec_path, "--only", run]
-    if out:
-        cmd += ["--out", out]
+    if dist and Path(dist) != Path("dist"):
+        cmd += ["--dist", str(dist)]
     return " ".join(shlex.quote(c) for c in cmd)
 
 
 def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
                   rows: Sequence[dict], elapsed: float | None = None, worst: int = 8,
-                  plots: bool = True) -> str:
+                  plots: bool = True, dist: str | None = None) -> str:
     """Write ``summary.md`` (and the plots) for the rows of a campaign; return the text."""
     ok = [r for r in rows if r["status"] == "ok"]
     failed = [r for r in rows if r["status"] != "ok"]
@@ -189,7 +189,7 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
             params = ", ".join(f"{c}={_short(r.get(c))}" for c in label_cols)
             wrows.append([r["run"], f"{r['event']} c{r['cycle']}", _pct(r["improvement"]),
                           _pct(r["improvement_vs_ff"]), _pct(r["improvement_ramp"]), params,
-                          f"`{reproduce_command(spec_path, r['run'])}`"])
+                          f"`{reproduce_command(spec_path, r['run'], dist)}`"])
         lines += _md(["run", "event", "improvement", "vs ff", "ramp", "parameters", "reproduce"],
                      wrows)
     lines += _grid_section(ok, runs)
@@ -198,7 +198,7 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
         lines += ["", "## Failed runs", ""]
         lines += _md(["run", "status", "reproduce"],
                      [[r["run"], r["status"].replace("|", "/"),
-                       f"`{reproduce_command(spec_path, r['run'])}`"] for r in failed])
+                       f"`{reproduce_command(spec_path, r['run'], dist)}`"] for r in failed])
     if plots and ok:
         names = _plots(out, ok, [c for c in (runs[0].labels if runs else {})
                                  if c != "plant_index"])

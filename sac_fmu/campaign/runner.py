@@ -164,11 +164,13 @@ def execute_run(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     -------
     dict
         ``run``, ``status`` (``"ok"`` or the error, one line), ``error``
-        (traceback or ""), ``wall_time`` (s), ``ramp_samples`` (the ramp
+        (traceback or ""), ``wall_time`` (s), ``cpu_time`` (CPU time of the
+        thread that ran it, s), ``ramp_samples`` (the ramp
         chosen) and ``rows``: one dict per cycle and event with the metric
         columns of :data:`METRIC_COLUMNS` (without ``wall_time``/``status``).
     """
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     try:
         rows, ramp = _simulate(config, fmu_paths, t0)
         status, error = "ok", ""
@@ -178,7 +180,8 @@ def execute_run(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
         status = f"{type(exc).__name__}: {msg}"[:300]
         error = traceback.format_exc(limit=6)
     return {"run": run, "status": status, "error": error,
-            "wall_time": time.perf_counter() - t0, "ramp_samples": ramp, "rows": rows}
+            "wall_time": time.perf_counter() - t0, "cpu_time": time.thread_time() - c0,
+            "ramp_samples": ramp, "rows": rows}
 
 
 def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
