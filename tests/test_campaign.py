@@ -119,11 +119,12 @@ def test_bad_specs_are_refused_naming_the_key(sac_dist, tmp_path, text, needle):
 
 
 def test_cli_refuses_a_bad_spec_with_exit_status_2(sac_dist, tmp_path, capsys):
-    from sac_fmu.campaign import main
+    from sac_fmu.cli import main
 
     spec = _spec(tmp_path, extra="'filter_cutof' = 45.0\n")
-    assert main([str(spec), "--dist", str(sac_dist), "--workers", "0",
+    assert main(["campaign", str(spec), "--dist", str(sac_dist), "--workers", "0",
                  "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
     err = capsys.readouterr().err
     assert "'filter_cutof'" in err and "did you mean 'filter_cutoff'" in err
 
@@ -222,7 +223,7 @@ def test_resume_skips_finished_runs_and_only_reproduces_one(sac_dist, tmp_path):
 
 
 def test_failing_runs_are_recorded_and_the_campaign_goes_on(sac_dist, tmp_path, monkeypatch):
-    from scenarios.cosim import CosimError
+    from fmu_src.master import CosimError
     from sac_fmu.campaign import runner
 
     real = runner._simulate

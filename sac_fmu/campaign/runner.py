@@ -104,9 +104,10 @@ def fmu_cache_path(digest: str, data: bytes | None = None) -> Path:
 
 
 def _master():
-    from scenarios import cosim
+    """The project's co-simulation master (:mod:`fmu_src.master`)."""
+    from fmu_src import master
 
-    return cosim
+    return master
 
 
 class _Stepper:
@@ -190,7 +191,7 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     from scenarios.metrics import EVENT_NAMES, J_SAMPLES, compare_runs, improvement
     from scenarios.motion import MotionProgram
 
-    cosim = _master()
+    master = _master()
     m = config["motion"]
     cvals = dict(config["controller"])
     h = float(cvals["sample_period"])
@@ -208,17 +209,17 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     ctrl_path = Path(fmu_paths["controller"])
 
     def plant() -> Any:
-        return cosim.FmuInstance(plant_path, "plant", plant_start)
+        return master.FmuInstance(plant_path, "plant", plant_start)
 
     def open_loop(u: np.ndarray) -> dict:
         with plant() as p:
-            r = cosim.open_loop(p, u, h, on_step=stepper)
+            r = master.open_loop(p, u, h, on_step=stepper)
         _check_finite("open loop", r)
         return r
 
     def closed(values: Mapping[str, Any], label: str) -> dict:
-        with plant() as p, cosim.FmuInstance(ctrl_path, "sac", values) as c:
-            r = cosim.closed_loop(p, c, prog.u_ref, prog.direction, h, record=("u_c",),
+        with plant() as p, master.FmuInstance(ctrl_path, "sac", values) as c:
+            r = master.closed_loop(p, c, prog.u_ref, prog.direction, h, record=("u_c",),
                                   on_step=stepper)
         _check_finite(label, r)
         return r
@@ -300,7 +301,7 @@ def _fault_columns(rows: list[dict], config: Mapping[str, Any], prog, one, with_
     from scenarios.metrics import EVENT_NAMES, J_SAMPLES, performance_index
     from scenarios.motion import MotionProgram
 
-    cosim = _master()
+    master = _master()
     n1 = len(one.u_ref)
     cycles = len(prog.u_ref) // n1
     named = MotionProgram(u_ref=prog.u_ref, direction=prog.direction, sample_period=h,
@@ -308,23 +309,23 @@ def _fault_columns(rows: list[dict], config: Mapping[str, Any], prog, one, with_
                                   for c in range(cycles) for e in EVENT_NAMES})
     spec = config["fault"]
     fault = next(f for f in F.faults_for(named, int(spec["cycle"]) - 1) if f.name == spec["name"])
-    with cosim.FmuInstance(plant_path, "plant", plant_start) as p, \
-            cosim.FmuInstance(ctrl_path, "sac", cvals) as c:
+    with master.FmuInstance(plant_path, "plant", plant_start) as p, \
+            master.FmuInstance(ctrl_path, "sac", cvals) as c:
         link = F.FaultyLink(c, h, fault)
 
         def on_step(k, plant, controller):
             link.on_step(k, plant, controller)
             stepper(k, plant, controller)
 
-        faulty = cosim.closed_loop(p, link, prog.u_ref, prog.direction, h,
+        faulty = master.closed_loop(p, link, prog.u_ref, prog.direction, h,
                                    record=("u_controller",), on_step=on_step)
     _check_finite("fault run", faulty)
     ref = with_
     if fault.kind == "arm":
         after_arm = {**plant_start, "arm_extension": fault.value}
-        with cosim.FmuInstance(plant_path, "plant", after_arm) as p, \
-                cosim.FmuInstance(ctrl_path, "sac", cvals) as c:
-            ref = cosim.closed_loop(p, c, prog.u_ref, prog.direction, h, record=(),
+        with master.FmuInstance(plant_path, "plant", after_arm) as p, \
+                master.FmuInstance(ctrl_path, "sac", cvals) as c:
+            ref = master.closed_loop(p, c, prog.u_ref, prog.direction, h, record=(),
                                     on_step=_Stepper({}, len(prog.u_ref), stepper.every,
                                                      stepper.deadline))
         _check_finite("arm reference", ref)

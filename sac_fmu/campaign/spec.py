@@ -42,6 +42,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from fmu_src.validation import UsageError
+
 __all__ = ["SpecError", "Distribution", "CampaignSpec", "FmuVariables", "RunSpec", "load_spec",
            "read_fmu_variables", "expand_runs", "file_digest", "run_id", "DISTRIBUTIONS"]
 
@@ -61,8 +63,12 @@ FAULT_NAMES = ("sensor stuck", "sensor bias step", "actuator saturation", "arm s
 _DIST_KEYS = ("dist", "low", "high", "values", "scale", "drift")
 
 
-class SpecError(ValueError):
-    """A campaign spec that cannot run; the message names the key and what was expected."""
+class SpecError(UsageError):
+    """A campaign spec that cannot run; the message names the key and what was expected.
+
+    A :class:`fmu_src.validation.UsageError` (a :class:`ValueError`): the
+    command line prints it as one line and exits with status 2.
+    """
 
 
 def _close(word: str, known: Sequence[str]) -> str:
