@@ -209,15 +209,13 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
 
 
 def _grid_section(ok: Sequence[dict], runs: Sequence[RunSpec]) -> list[str]:
-    """J improvement per value of each swept parameter (few distinct values)."""
+    """J improvement per value of each grid parameter."""
     if not ok or not runs:
         return []
     out: list[str] = []
-    for col in runs[0].labels:
-        if col in ("seed", "plant_index") or col.endswith("_end"):
-            continue
+    for col in runs[0].swept:
         values = list(dict.fromkeys(r.labels[col] for r in runs))
-        if not 1 < len(values) <= 12 or len(values) == len(runs):
+        if len(values) < 2:
             continue
         if not out:
             out = ["", "## By swept parameter", "",

@@ -480,12 +480,15 @@ class RunSpec:
     labels : dict
         The values that vary over the campaign, by parameter name (the
         columns of the result rows).
+    swept : tuple of str
+        The labels that are grid values (the others are drawn or seeds).
     """
 
     id: str
     index: int
     config: dict
     labels: dict
+    swept: tuple = ()
 
 
 def run_id(config: Mapping[str, Any]) -> str:
@@ -689,7 +692,8 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                 labels.update({n: v for (s, n, _), v in zip(grids, combo)})
                 labels.update(drawn)
                 labels.update({f"{n}_end": v for n, v in drift.items()})
-                runs.append(RunSpec(run_id(config), len(runs), config, labels))
+                runs.append(RunSpec(run_id(config), len(runs), config, labels,
+                                    tuple(n for _, n, _ in grids)))
     ids = [r.id for r in runs]
     if len(set(ids)) != len(ids):
         raise SpecError(f"{spec.path}: two runs have the same configuration (a repeated grid "
