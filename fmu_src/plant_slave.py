@@ -48,7 +48,12 @@ _PARAMETERS = {
     "direction_velocity": ("Real", "fixed", "m/s", None, None,
                            "Velocity scale of the smooth direction switch of the drive coupling"),
     "filter_cutoff": ("Real", "fixed", "Hz", None, None,
-                      "Cut-off of the 2nd-order Butterworth anti-aliasing low-pass"),
+                      "Cut-off (-3 dB) of the anti-aliasing low-pass"),
+    "filter_order": ("Integer", "fixed", "1", 2, 8,
+                     "Order of the anti-aliasing low-pass (even: 2, 4, 6 or 8)"),
+    "filter_type": ("Integer", "fixed", "1", 0, 1,
+                    "Design of the anti-aliasing low-pass: 0 = butterworth, 1 = bessel "
+                    "(code = index in plant_models.parameters.FILTER_TYPES)"),
     "accelerometer_sensitivity": ("Real", "fixed", "V/g", None, None,
                                   "Sensitivity of accelerometer and amplifier"),
 }
@@ -76,6 +81,12 @@ def plant_variables(arm_extension: float | None = None) -> tuple:
     rows = [
         VarSpec("u", "Real", "input", "continuous", "Servo command, held over the step",
                 start=0.0, unit="V"),
+        VarSpec("base_acceleration", "Real", "input", "continuous",
+                "Floor vibration: X acceleration of the machine base, held over the step",
+                start=0.0, unit="m/s2"),
+        VarSpec("probe_force", "Real", "input", "continuous",
+                "Force along X at the probe tip (e.g. a probe touch), held over the step",
+                start=0.0, unit="N"),
         VarSpec("y", "Real", "output", "continuous",
                 "Measured vibration: accelerometer after the anti-aliasing filter, with "
                 "noise and bias", unit="V"),
@@ -89,6 +100,10 @@ def plant_variables(arm_extension: float | None = None) -> tuple:
             continue
         start = defaults[name] if not (name == "arm_extension" and arm_extension is not None) \
             else arm_extension
+        if name == "filter_type":
+            from plant_models.parameters import FILTER_TYPES
+
+            start = FILTER_TYPES.index(start)
         start = float(start) if typ == "Real" else int(start)
         rows.append(VarSpec(name, typ, "parameter", var, text, start=start, unit=unit,
                             min=lo, max=hi))
@@ -131,7 +146,9 @@ class PlantSlave(ThinSlave):
 
     def _build_model(self, params: dict) -> Any:
         pm = self._pm()
-        return pm.CMMPlant(pm.PlantParameters(**params))
+        values = dict(params)
+        values["filter_type"] = pm.parameters.FILTER_TYPES[values["filter_type"]]
+        return pm.CMMPlant(pm.PlantParameters(**values))
 
     @staticmethod
     def _by_name(o: Any) -> dict:
@@ -142,7 +159,9 @@ class PlantSlave(ThinSlave):
         return self._by_name(model.outputs())
 
     def _model_step(self, model: Any, inputs: dict, time: float, h: float) -> dict:
-        return self._by_name(model.step(inputs["u"], h))
+        return self._by_name(model.step(inputs["u"], h,
+                                        base_acceleration=inputs["base_acceleration"],
+                                        probe_force=inputs["probe_force"]))
 
     def _apply_tunable(self, model: Any, name: str, value: Any) -> None:
         if name != "arm_extension":

@@ -44,6 +44,7 @@ __all__ = [
     "characteristic",
     "cantilever_tip_mass_eigenvalues",
     "cantilever_tip_mass_tip_factors",
+    "cantilever_tip_mass_modal_masses",
     "length_exponent",
 ]
 
@@ -179,3 +180,49 @@ def length_exponent(tip_mass: float, mass_per_length: float, length_short: float
     # f ~ beta^2 / L^2
     ratio = (b_s / length_short) ** 2 / (b_l / length_long) ** 2
     return math.log(ratio) / math.log(length_long / length_short)
+
+
+def cantilever_tip_mass_modal_masses(mu: float, n_modes: int = 4) -> Tuple[np.ndarray, np.ndarray]:
+    """Effective modal masses and probe-point modal masses of the tip-mass cantilever.
+
+    For mode ``i`` with mass norm ``N_i`` (see the module docstring, in units of
+    the beam mass ``m L``) and participation ``Gamma_i``:
+
+    * effective modal mass ``m_eff,i = Gamma_i^2 N_i`` (the mass that moves
+      with mode ``i`` under base acceleration; summed over all modes it is the
+      total mass ``1 + mu``);
+    * point modal mass at the tip ``M_i = N_i / phi_i(1)^2`` (the mass a force
+      at the tip sees in mode ``i``: the tip's modal acceleration is
+      ``F / M_i`` per unit force at high frequency).
+
+    The two are related by the tip factor: ``m_eff,i = r_i^2 M_i``.
+
+    Parameters
+    ----------
+    mu : float
+        Tip-mass ratio ``M / (m L)`` >= 0.
+    n_modes : int
+        Number of modes, 1..12.
+
+    Returns
+    -------
+    effective_mass : ndarray, shape (n_modes,)
+        ``m_eff,i / (m L)`` (dimensionless).
+    point_mass : ndarray, shape (n_modes,)
+        ``M_i / (m L)`` (dimensionless).
+    """
+    beta = cantilever_tip_mass_eigenvalues(mu, n_modes)
+    eff = np.empty(n_modes)
+    point = np.empty(n_modes)
+    for i, b in enumerate(beta):
+        tip = float(_shape(1.0, b))
+        pts = list(np.linspace(0.0, 1.0, 2 * (i + 2))[1:-1])
+        m1 = scipy.integrate.quad(lambda s: float(_shape(s, b)), 0.0, 1.0, points=pts,
+                                  epsabs=1e-13, epsrel=1e-12, limit=200)[0]
+        m2 = scipy.integrate.quad(lambda s: float(_shape(s, b)) ** 2, 0.0, 1.0, points=pts,
+                                  epsabs=1e-13, epsrel=1e-12, limit=200)[0]
+        norm = m2 + mu * tip * tip
+        # m_eff = Gamma^2 N = (int phi + mu phi(1))^2 / N ;  M = N / phi(1)^2
+        eff[i] = (m1 + mu * tip) ** 2 / norm
+        point[i] = norm / (tip * tip)
+    return eff, point

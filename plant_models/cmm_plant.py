@@ -11,38 +11,64 @@ The carriage acceleration ``a_c`` base-excites the structural modes. Each mode
 ``i`` has a modal coordinate ``q_i`` [m] (relative X displacement of the probe
 per unit participation, Gamma_i normalised to 1)::
 
-    q_i'' + 2 zeta_i w_i q_i' + w_i^2 q_i = -c_i a_c
+    q_i'' + 2 zeta_i w_i q_i' + w_i^2 q_i = -c_i (a_c + a_b) + b_i F
 
 with ``c_i = 1`` for the arm modes and ``c_d = c(v) = (1 + tanh(v / v_d)) / 2``
 for the drive (belt/guide) mode: the drive mode is always there (its state is
 continuous), but the drive force couples into it only when the carriage moves
-+X (paper Fig. 4). The accelerometer at the probe measures the *absolute* X
-acceleration of the probe, rigid-body carriage acceleration plus the modal
-accelerations::
++X (paper, section 3, Fig. 4). Two structural disturbances enter, both held
+over a step like the command (inputs ``base_acceleration`` and
+``probe_force`` of :meth:`CMMPlant.step`):
 
-    a_p = a_c + sum_i p_i q_i''
-        = a_c (1 - sum_i p_i c_i) - sum_i p_i (2 zeta_i w_i q_i' + w_i^2 q_i)
+* ``a_b`` [m/s^2], floor vibration as X acceleration of the machine base. The
+  carriage is held to the base in X by its drive, so its motion relative to
+  the base is the servo's (``velocity`` and ``position`` are relative, as the
+  tachometer and the scale measure them) and its absolute acceleration is
+  ``a_c + a_b``: the floor excites the structure exactly as the carriage's own
+  acceleration does, through the same participation (the drive's own
+  compliance is the drive mode; the servo's rejection of the carriage's
+  inertial load is not modelled).
+* ``F`` [N], a force along X at the probe tip (a probe touch). It drives the
+  arm modes through their effective modal mass ``m_eff,i``:
+  ``b_i = p_i / m_eff,i`` (``b_d = 0``: the reaction reaches the carriage,
+  which the drive holds).
 
-i.e. ``a_p(s) = a_c(s) [1 - sum_i p_i c_i s^2 / (s^2 + 2 zeta_i w_i s + w_i^2)]``:
+The accelerometer at the probe measures the *absolute* X acceleration of the
+probe, rigid-body carriage acceleration plus the modal accelerations::
+
+    a_p = a_c + a_b + sum_i p_i q_i''
+        = (a_c + a_b) (1 - sum_i p_i c_i) - sum_i p_i (2 zeta_i w_i q_i' + w_i^2 q_i)
+          + sum_i p_i b_i F
+
+i.e. ``a_p(s) = (a_c + a_b)(s) [1 - sum_i p_i c_i s^2 / (s^2 + 2 zeta_i w_i s + w_i^2)]
++ F(s) sum_i (p_i^2 / m_eff,i) s^2 / (s^2 + 2 zeta_i w_i s + w_i^2)``:
 the quasi-static part of each mode cancels, so at low frequency the probe
-follows the carriage, and a constant command gives no steady acceleration
-(B(1) = 0, notes). ``p_i = phi_i(probe) Gamma_i`` is the mode's tip factor
+follows the carriage (and a constant floor acceleration is measured as it is),
+and a constant command gives no steady acceleration (B(1) = 0).
+``p_i = phi_i(probe) Gamma_i`` is the mode's tip factor
 (:mod:`plant_models.beam`): it can have either sign, and a truncated set of
 modes obeys no sum rule (only the sum over all modes is 1); the first bending
 mode's is 1.167 (tip-mass cantilever).
-The anti-aliasing filter is a 2nd-order Butterworth::
 
-    z'' + sqrt(2) w_f z' + w_f^2 z = w_f^2 a_p
-    y = S z / g + bias + noise_k                     (S = 1 V/g, g = 9.80665 m/s^2)
+The anti-aliasing filter of order ``N`` (even) is a cascade of ``N / 2``
+second-order sections with the poles of :func:`scipy.signal.butter` or
+:func:`scipy.signal.bessel` (``norm="mag"``) scaled to the cut-off ``w_f``;
+section ``j`` with normalised coefficients ``(a_1j, a_2j)`` (pole pair of
+``s^2 + a_1j s + a_2j``), input ``z_{j-1}`` (``z_0 = a_p``), unit d.c. gain::
+
+    z_j'' + a_1j w_f z_j' + a_2j w_f^2 z_j = a_2j w_f^2 z_{j-1}
+    y = S z_{N/2} / g + bias + noise_k               (S = 1 V/g, g = 9.80665 m/s^2)
+
+(the default, 2nd-order Butterworth: ``a_1 = sqrt(2)``, ``a_2 = 1``).
 
 The arm mode frequencies follow the cantilever scaling
 ``f_i(e) = f_i,ext (L_e / L(e))^p_i`` with the overhang ``L(e)`` linear in the
 extension ``e``; retracting moves the arm modes far above the 50 Hz filter,
 where the servo barely excites them and the filter attenuates them.
 
-State vector (length ``5 + 2 n_modes + 2``)::
+State vector (length ``3 + 2 n_modes + 2 + N``)::
 
-    [x_c, v, a_c, q_1, q_1', ..., q_n, q_n', q_d, q_d', z, z']
+    [x_c, v, a_c, q_1, q_1', ..., q_n, q_n', q_d, q_d', z_1, z_1', ..., z_{N/2}, z_{N/2}']
 
 Discretisation
 --------------
@@ -53,7 +79,7 @@ the matrix exponential of the augmented system ``[[A, B], [0, 0]]``
 (``scipy.linalg.expm``). The drive coupling ``c`` is evaluated from the
 carriage velocity and held over the step: the servo is upstream of the modes,
 so the velocity at the end of the step is known exactly before ``c`` is
-chosen, and ``c`` is the exact mean of ``c(v(t))`` over the step for a
+chosen (the disturbances do not act on the servo), and ``c`` is the exact mean of ``c(v(t))`` over the step for a
 velocity linear in time between its two end values (the only approximation;
 it is exact whenever ``c`` is saturated at 0 or 1, i.e. for ``|v| > 20 v_d``). Every path through ``A(c)`` contains at most
 one ``c``-dependent edge (servo -> drive mode, servo -> filter), so the exact
@@ -63,7 +89,11 @@ per (step length, extension, break-point offsets), so a fixed-step run
 computes matrix exponentials only in its first steps (about 6 us per step
 afterwards); a variable step or a continuously changing extension computes
 them again (about 0.1-0.3 ms per step). Break points within 1e-12 s of the
-step ends are snapped to them (a timing error below 1 ps).
+step ends are snapped to them (a timing error below 1 ps). The disturbances
+are held over the whole step (no delay); their step map
+``G(c) = int_0^h exp(A(c) s) ds B_d(c)`` is affine in ``c`` for the same reason,
+cached per (step length, extension), and applied only when a disturbance is
+non-zero (a run without disturbances takes exactly the same operations).
 
 Noise: one standard normal is drawn per output sample, in order, from a PCG64
 generator seeded with ``seed``, so output ``k`` has the same noise whatever
@@ -75,9 +105,12 @@ import math
 from collections import OrderedDict, namedtuple
 from typing import Dict, Optional, Sequence, Tuple, Union
 
+import functools
+
 import control
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from .parameters import PlantParameters, STANDARD_GRAVITY, _check_extension, _finite
 
@@ -89,7 +122,15 @@ __all__ = [
     "simulate",
     "direction_coupling",
     "mean_direction_coupling",
+    "disturbance_matrix",
+    "filter_sections",
+    "DISTURBANCES",
 ]
+
+#: Names of the disturbance inputs, in the column order of :func:`disturbance_matrix`:
+#: floor vibration as X acceleration of the machine base [m/s^2], force along X
+#: at the probe tip [N].
+DISTURBANCES: Tuple[str, str] = ("base_acceleration", "probe_force")
 
 #: Outputs at one instant: ``y`` [V] measured accelerometer signal (filtered,
 #: with bias and this sample's noise), ``velocity`` [m/s] and ``position`` [m]
@@ -151,7 +192,42 @@ def mean_direction_coupling(v0: float, v1: float, direction_velocity: float) -> 
 
 
 def _state_size(params: PlantParameters) -> int:
-    return 3 + 2 * len(params.arm_mode_frequencies_extended) + 2 + 2
+    return 3 + 2 * len(params.arm_mode_frequencies_extended) + 2 + params.filter_order
+
+
+@functools.lru_cache(maxsize=32)
+def filter_sections(order: int, kind: str) -> Tuple[Tuple[float, float], ...]:
+    """Second-order sections of the anti-aliasing low-pass, normalised to 1 rad/s.
+
+    Parameters
+    ----------
+    order : int
+        Even filter order ``N`` (2..8).
+    kind : {"butterworth", "bessel"}
+        Design: :func:`scipy.signal.butter` or :func:`scipy.signal.bessel`
+        with ``norm="mag"`` (-3 dB at the cut-off), analog.
+
+    Returns
+    -------
+    tuple of (a1, a2), length N / 2
+        Each section's denominator ``s^2 + a1 s + a2`` (one conjugate pole
+        pair ``p``: ``a1 = -2 Re p``, ``a2 = |p|^2``), lowest Q first.
+    """
+    if isinstance(order, bool) or not isinstance(order, int) or order < 2 or order % 2:
+        raise ValueError(f"filter order must be an even integer >= 2, got {order!r}")
+    if kind == "butterworth":
+        _, poles, _ = scipy.signal.butter(order, 1.0, analog=True, output="zpk")
+    elif kind == "bessel":
+        _, poles, _ = scipy.signal.bessel(order, 1.0, analog=True, norm="mag", output="zpk")
+    else:
+        raise ValueError(f"filter type must be 'butterworth' or 'bessel', got {kind!r}")
+    upper = [p for p in poles if p.imag > 0.0]
+    if len(upper) != order // 2:
+        raise ValueError(f"{kind} filter of order {order}: expected {order // 2} pole pairs")
+    sections = [(float(-2.0 * p.real), float(p.real * p.real + p.imag * p.imag)) for p in upper]
+    # lowest Q = sqrt(a2) / a1 first
+    sections.sort(key=lambda s: math.sqrt(s[1]) / s[0])
+    return tuple(sections)
 
 
 def continuous_matrices(
@@ -198,7 +274,7 @@ def continuous_matrices(
     damps = list(params.arm_mode_damping) + [params.drive_mode_damping]
     parts = list(params.arm_mode_participation) + [params.drive_mode_participation]
     coups = [1.0] * len(params.arm_mode_frequencies_extended) + [c]
-    i_f = n - 2
+    i_f = n - params.filter_order  # first filter section
     wf = 2.0 * math.pi * params.filter_cutoff
     # probe acceleration a_p = a_c (1 - sum p_i c_i) - sum p_i (2 zeta_i w_i q_i' + w_i^2 q_i)
     probe = np.zeros(n)
@@ -213,18 +289,69 @@ def continuous_matrices(
         A[iq + 1, 2] = -ci
         probe[iq] = -p * w * w
         probe[iq + 1] = -2.0 * p * z * w
-    # z'' = w_f^2 (a_p - z) - sqrt(2) w_f z'   (2nd-order Butterworth)
-    A[i_f, i_f + 1] = 1.0
-    A[i_f + 1, :] = wf * wf * probe
-    A[i_f + 1, i_f] -= wf * wf
-    A[i_f + 1, i_f + 1] -= math.sqrt(2.0) * wf
-    # y = S z / g
-    C[0, i_f] = params.accelerometer_sensitivity / STANDARD_GRAVITY
+    # z_j'' = a_2j w_f^2 (z_{j-1} - z_j) - a_1j w_f z_j'   (z_0 = a_p; Butterworth
+    # order 2: a_1 = sqrt(2), a_2 = 1)
+    for j, (a1, a2) in enumerate(filter_sections(params.filter_order, params.filter_type)):
+        iz = i_f + 2 * j
+        g = wf * wf * a2
+        A[iz, iz + 1] = 1.0
+        if j == 0:
+            A[iz + 1, :] = g * probe
+        else:
+            A[iz + 1, iz - 2] = g
+        A[iz + 1, iz] -= g
+        A[iz + 1, iz + 1] -= a1 * wf
+    # y = S z_{N/2} / g
+    C[0, n - 2] = params.accelerometer_sensitivity / STANDARD_GRAVITY
     return A, B, C
 
 
-def linear_model(params: PlantParameters, direction: int = +1) -> control.StateSpace:
-    """Continuous-time LTI model from the servo command to the noiseless signal.
+def disturbance_matrix(
+    params: PlantParameters, extension: Optional[float] = None, coupling: float = 1.0
+) -> np.ndarray:
+    """Continuous-time input matrix of the structural disturbances.
+
+    Parameters
+    ----------
+    params : PlantParameters
+        Physical parameters.
+    extension : float, optional
+        Arm extension in [0, 1]; default ``params.arm_extension``.
+    coupling : float
+        Drive-mode coupling c in [0, 1].
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Columns in the order of :data:`DISTURBANCES`: base acceleration
+        ``a_b`` [m/s^2] (it enters wherever the carriage acceleration excites
+        the structure: the column of ``a_c`` in ``A`` without the servo rows)
+        and probe force ``F`` [N] (``p_i / m_eff,i`` into each arm mode, and
+        their sum through ``a_p`` into the filter); state as in the module
+        docstring.
+    """
+    A, _, _ = continuous_matrices(params, extension, coupling)
+    n = A.shape[0]
+    Bd = np.zeros((n, 2))
+    # a_b: q_i'' gets -c_i a_b, the filter input a_p gets (1 - sum p_i c_i) a_b
+    Bd[3:, 0] = A[3:, 2]
+    # F: q_i'' gets p_i F / m_eff,i (arm modes); a_p gets sum p_i^2 F / m_eff,i
+    i_f = n - params.filter_order
+    a1, a2 = filter_sections(params.filter_order, params.filter_type)[0]
+    wf = 2.0 * math.pi * params.filter_cutoff
+    to_probe = 0.0
+    for k, (p, m) in enumerate(zip(params.arm_mode_participation,
+                                   params.arm_mode_effective_mass)):
+        b = p / m
+        Bd[3 + 2 * k + 1, 1] = b
+        to_probe += p * b
+    Bd[i_f + 1, 1] = wf * wf * a2 * to_probe
+    return Bd
+
+
+def linear_model(params: PlantParameters, direction: int = +1, *,
+                 disturbances: bool = False) -> control.StateSpace:
+    """Continuous-time LTI model from the servo command (and the disturbances) to the signal.
 
     The transport delay ``params.servo_delay`` is *not* included (apply it
     separately, e.g. by shifting the input or with ``control.pade``); the
@@ -237,17 +364,23 @@ def linear_model(params: PlantParameters, direction: int = +1) -> control.StateS
         Physical parameters (``arm_extension`` is used).
     direction : {+1, -1, 0}
         Direction of travel: drive coupling c = 1 (+X), 0 (-X), 1/2 (at rest).
+    disturbances : bool
+        Also the inputs ``base_acceleration`` [m/s^2] and ``probe_force`` [N]
+        (:func:`disturbance_matrix`), after ``u``.
 
     Returns
     -------
     control.StateSpace
-        Model from ``u`` [V] to ``y`` [V] before bias and noise.
+        Model from ``u`` [V] (and ``base_acceleration``, ``probe_force``:
+        3 inputs) to ``y`` [V] before bias and noise.
     """
     if direction not in (1, -1, 0) or isinstance(direction, bool):
         raise ValueError(f"direction must be +1, -1 or 0, got {direction!r}")
     c = {1: 1.0, -1: 0.0, 0: 0.5}[int(direction)]
     A, B, C = continuous_matrices(params, coupling=c)
-    return control.ss(A[1:, 1:], B[1:], C[:, 1:], np.zeros((1, 1)))
+    if disturbances:
+        B = np.hstack((B, disturbance_matrix(params, coupling=c)))
+    return control.ss(A[1:, 1:], B[1:], C[:, 1:], np.zeros((1, B.shape[1])))
 
 
 class CMMPlant:
@@ -289,6 +422,7 @@ class CMMPlant:
         self._rng = np.random.Generator(np.random.PCG64(params.seed))
         self._noise = params.noise_std * self._rng.standard_normal()
         self._cache: "OrderedDict[tuple, tuple]" = OrderedDict()
+        self._dist_cache: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -337,15 +471,21 @@ class CMMPlant:
         """
         self._e = _check_extension(e)
 
-    def step(self, u: float, h: float) -> PlantOutputs:
-        """Advance by ``h`` with the command ``u`` held over ``[t, t + h]``.
+    def step(self, u: float, h: float, *, base_acceleration: float = 0.0,
+             probe_force: float = 0.0) -> PlantOutputs:
+        """Advance by ``h`` with ``u`` and the disturbances held over ``[t, t + h]``.
 
         Parameters
         ----------
         u : float
-            Servo command [V], finite.
+            Servo command [V], finite (acts after the servo delay).
         h : float
             Step length [s], finite and > 0.
+        base_acceleration : float
+            Floor vibration: X acceleration of the machine base [m/s^2],
+            finite, held over the step (no delay).
+        probe_force : float
+            Force along X at the probe tip [N], finite, held over the step.
 
         Returns
         -------
@@ -358,6 +498,10 @@ class CMMPlant:
             h = _finite("h", h)
         if not (h > 0.0 and math.isfinite(h)):
             raise ValueError(f"h must be finite and > 0 s, got {h!r}")
+        disturbed = base_acceleration != 0.0 or probe_force != 0.0
+        if disturbed:
+            d = np.array([_finite("base_acceleration", base_acceleration),
+                          _finite("probe_force", probe_force)])
         # the command arrives at the servo after the transport delay
         self._pend_off.append(self._tau)
         self._pend_u.append(u)
@@ -391,6 +535,9 @@ class CMMPlant:
         z = np.concatenate((x, uvec))
         # x(t+h) = M(c) z = M_0 z + c (M_1 - M_0) z: both products in one
         w = maps @ z
+        if disturbed:
+            # the held disturbances' exact response over the step (not the servo rows)
+            w = w + self._disturbance_maps(h) @ d
         c = self._fixed_c
         if c is None:
             # the servo rows (x_c, v, a_c) do not depend on c: exact v at t + h
@@ -435,6 +582,34 @@ class CMMPlant:
                 G = np.hstack((Phi @ G, Gam))
             out.append(np.hstack((M, G)))
         return np.vstack((out[0], out[1] - out[0]))
+
+    def _disturbance_maps(self, h: float) -> np.ndarray:
+        """``[G_0; G_1 - G_0]``, shape (2n, 2): ``x+ += G(c) d`` for held disturbances ``d``.
+
+        ``G(c) = int_0^h exp(A(c) s) ds B_d(c)`` (from the expm of the augmented
+        system), affine in c as the step map is.
+        """
+        key = (h, self._e)
+        G = self._dist_cache.get(key)
+        if G is not None:
+            return G
+        n = self._n
+        out = []
+        for c in (0.0, 1.0):
+            A, _, _ = continuous_matrices(self._p, self._e, c)
+            aug = np.zeros((n + 2, n + 2))
+            aug[:n, :n] = A
+            aug[:n, n:] = disturbance_matrix(self._p, self._e, c)
+            G = scipy.linalg.expm(aug * h)[:n, n:]
+            # no path from the disturbances to the servo (x_c, v, a_c): exactly 0
+            # (expm's scaling and squaring leaves ~1e-17 there)
+            G[:3] = 0.0
+            out.append(G)
+        G = np.vstack((out[0], out[1] - out[0]))
+        self._dist_cache[key] = G
+        if len(self._dist_cache) > _CACHE_SIZE:
+            self._dist_cache.popitem(last=False)
+        return G
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
@@ -519,6 +694,8 @@ def simulate(
     h: Union[float, Sequence[float]],
     *,
     fixed_direction: Optional[int] = None,
+    base_acceleration: Optional[Sequence[float]] = None,
+    probe_force: Optional[Sequence[float]] = None,
 ) -> Dict[str, np.ndarray]:
     """Open-loop run: apply ``u_sequence[k]`` over ``[t_k, t_k + h_k]``.
 
@@ -535,6 +712,8 @@ def simulate(
         Step length(s) [s].
     fixed_direction : {None, +1, -1, 0}
         See :class:`CMMPlant`.
+    base_acceleration, probe_force : sequence of float, shape (N,), optional
+        Disturbances [m/s^2], [N] held over each step (default 0).
 
     Returns
     -------
@@ -553,8 +732,15 @@ def simulate(
     out = plant.outputs()
     hl = [float(s) for s in hs]
     ul = [float(s) for s in u]
+    dist = []
+    for name, seq in zip(DISTURBANCES, (base_acceleration, probe_force)):
+        arr = np.zeros(n) if seq is None else np.asarray(seq, dtype=float).ravel()
+        if arr.shape != (n,):
+            raise ValueError(f"{name} must have {n} values (one per command), got {arr.size}")
+        dist.append([float(s) for s in arr])
+    ab, fp = dist
     for k in range(n):
         t[k] = plant.time
         y[k], v[k], x[k] = out
-        out = plant.step(ul[k], hl[k])
+        out = plant.step(ul[k], hl[k], base_acceleration=ab[k], probe_force=fp[k])
     return {"t": t, "u": u.copy(), "y": y, "velocity": v, "position": x}

@@ -31,7 +31,11 @@ import math
 from dataclasses import dataclass
 from typing import Dict, Tuple
 
-from .beam import cantilever_tip_mass_tip_factors, length_exponent
+from .beam import (
+    cantilever_tip_mass_modal_masses,
+    cantilever_tip_mass_tip_factors,
+    length_exponent,
+)
 
 __all__ = [
     "PlantParameters",
@@ -41,6 +45,11 @@ __all__ = [
     "ARM_BENDING_TIP_FACTOR",
     "ARM_BENDING_EXPONENT",
     "MAX_PARTICIPATION",
+    "ARM_OVERHANG_MASS",
+    "ARM_BENDING_EFFECTIVE_MASS",
+    "ARM_PROBE_MODAL_MASS",
+    "FILTER_TYPES",
+    "FILTER_ORDERS",
 ]
 
 #: Standard gravity [m/s^2] (CGPM 1901), used for the 1000 mV/g sensitivity.
@@ -69,12 +78,37 @@ ARM_BENDING_TIP_FACTOR: float = round(float(
 ARM_BENDING_EXPONENT: float = round(length_exponent(
     ARM_TIP_MASS_RATIO * _ARM_LENGTHS[1], 1.0, _ARM_LENGTHS[0], _ARM_LENGTHS[1]), 3)
 
+#: Mass [kg] of the arm's overhang at full extension (judgement, as above:
+#: about 5 kg/m over 1.3 m).
+ARM_OVERHANG_MASS: float = 6.6
+
+_MODAL_MASSES = cantilever_tip_mass_modal_masses(ARM_TIP_MASS_RATIO, 1)
+
+#: Effective modal mass [kg] of the arm's first bending mode,
+#: ``m_eff,1 = Gamma_1^2 N_1`` of the tip-mass cantilever times the overhang
+#: mass (:func:`plant_models.beam.cantilever_tip_mass_modal_masses`), 7.543 kg
+#: (71 % of the 10.6 kg of arm and probe head).
+ARM_BENDING_EFFECTIVE_MASS: float = round(float(_MODAL_MASSES[0][0]) * ARM_OVERHANG_MASS, 3)
+
+#: Point modal mass [kg] of the first bending mode at the probe,
+#: ``M_1 = N_1 / phi_1(L)^2`` times the overhang mass, 5.542 kg (Rayleigh's
+#: ``M + 0.236 m L`` = 5.56 kg): the mass a force at the probe sees in mode 1.
+ARM_PROBE_MODAL_MASS: float = round(float(_MODAL_MASSES[1][0]) * ARM_OVERHANG_MASS, 3)
+
+#: Anti-aliasing filter designs (:func:`scipy.signal.butter`,
+#: :func:`scipy.signal.bessel` with ``norm="mag"``: -3 dB at the cut-off).
+FILTER_TYPES: Tuple[str, ...] = ("butterworth", "bessel")
+#: Allowed anti-aliasing filter orders (even: a cascade of 2nd-order sections).
+FILTER_ORDERS: Tuple[int, ...] = (2, 4, 6, 8)
+
 #: Sanity bound on ``|p_i|`` of a mode at the probe (above the largest
 #: cantilever tip factor, 1.566); see ``arm_mode_participation``.
 MAX_PARTICIPATION: float = 2.0
 
 
 def _finite(name: str, value: float) -> float:
+    if isinstance(value, (str, bytes, bool)):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -201,6 +235,30 @@ class PlantParameters:
         mode 1); for a sensor point carrying the lumped mass fraction
         ``mu / (1 + mu)`` of the structure, Cauchy-Schwarz gives
         ``|phi_i Gamma_i| <= sqrt((1 + mu) / mu)`` (1.63 at mu = 0.6).
+    arm_mode_effective_mass : tuple of float
+        Effective modal mass ``m_eff,i = Gamma_i^2 m_i`` [kg] of each arm mode
+        (the mass that moves with the mode under base acceleration; over all
+        modes it sums to the structure's mass). Used only for the
+        ``probe_force`` input: a force ``F`` along X at the probe drives the
+        modal coordinate as ``q_i'' + 2 zeta_i w_i q_i' + w_i^2 q_i = p_i F / m_eff,i``
+        (from ``eta_i'' + ... = phi_i(probe) F / m_i`` with ``q_i = eta_i / Gamma_i``),
+        so the probe sees ``p_i^2 F / m_eff,i = F / M_i`` per mode, with the
+        point modal mass ``M_i = m_eff,i / p_i^2`` at the probe.
+        Mode 1: the tip-mass cantilever (:mod:`plant_models.beam`) with the
+        overhang mass ``ARM_OVERHANG_MASS`` = 6.6 kg and ``mu = 0.6``:
+        ``m_eff,1 = 7.543 kg``, ``M_1 = 5.542 kg`` (the 4 kg probe head plus
+        a quarter of the arm, Rayleigh's ``M + 0.236 m L``). Modes 2-4
+        (judgement, from the sum rule of the modes' inertances at a point):
+        summed over all modes, ``sum_i 1 / M_i`` is the inverse of the apparent
+        mass at the stylus tip, ``1/M + r^2/J`` for a head of mass ``M`` and
+        rotary inertia ``J = M k^2`` with the stylus offset ``r`` from the arm
+        axis; with ``r = k`` that is 0.5 /kg. Mode 1 takes 1/5.542 = 0.18 /kg,
+        the beam's higher bending modes (31.7, 77.8, 149 kg, above the band)
+        0.05 /kg, and modes 2-4 (rotations of the head seen in X through the
+        offset) share the rest, 0.27 /kg: ``M_i = 2 M_1`` = 11.08 kg each, so
+        ``m_eff,i = p_i^2 2 M_1`` = (0.2838, 0.1873, 0.1341) kg. Held for
+        all extensions, like the participation. Requirement (validated):
+        each value finite, in (0, 1000] kg.
     drive_mode_frequency : float
         Natural frequency [Hz] of the drive (belt / guide) mode, 30.8 Hz
         (paper Fig. 4; notes: a drive effect, present in +X only).
@@ -220,8 +278,21 @@ class PlantParameters:
         Default 1 mm/s (judgement: the pre-sliding / Stribeck velocity range
         of guide friction, small compared with the 50 mm/s per V moves).
     filter_cutoff : float
-        Cut-off [Hz] of the 2nd-order Butterworth anti-aliasing low-pass
-        (paper: 50 Hz).
+        Cut-off [Hz] (-3 dB) of the anti-aliasing low-pass (paper, section 3:
+        "low-pass filter, 50 Hz").
+    filter_order : int
+        Order of the anti-aliasing low-pass, even, 2..8 (a cascade of
+        2nd-order sections, as an active filter is built). Default 2.
+    filter_type : str
+        Design of the low-pass, ``"butterworth"`` (maximally flat) or
+        ``"bessel"`` (maximally flat group delay, -3 dB at the cut-off),
+        from :mod:`scipy.signal`. Default ``"butterworth"``. The paper gives
+        only "low-pass filter, 50 Hz"; the default 2nd-order Butterworth is a
+        single Sallen-Key stage, the simplest front end of a 1990s
+        charge/ICP amplifier; it passes 200 Hz (the Nyquist frequency at
+        400 Hz) at -24 dB, so arm modes above 150 Hz alias into the band
+        (``benchmarks/order_vs_extension.py`` measures what a steeper filter
+        changes).
     accelerometer_sensitivity : float
         Sensitivity [V/g] of accelerometer and amplifier (paper: PCB 308A2,
         1000 mV/g), with g = 9.80665 m/s^2.
@@ -241,11 +312,19 @@ class PlantParameters:
     arm_mode_exponents: Tuple[float, ...] = (ARM_BENDING_EXPONENT, 2.0, 2.0, 2.0)
     arm_mode_damping: Tuple[float, ...] = (0.02, 0.015, 0.015, 0.015)
     arm_mode_participation: Tuple[float, ...] = (ARM_BENDING_TIP_FACTOR, 0.16, 0.13, 0.11)
+    arm_mode_effective_mass: Tuple[float, ...] = (
+        ARM_BENDING_EFFECTIVE_MASS,
+        round(0.16 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
+        round(0.13 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
+        round(0.11 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
+    )
     drive_mode_frequency: float = 30.8
     drive_mode_damping: float = 0.02
     drive_mode_participation: float = 0.12
     direction_velocity: float = 0.001
     filter_cutoff: float = 50.0
+    filter_order: int = 2
+    filter_type: str = "butterworth"
     accelerometer_sensitivity: float = 1.0
 
     def __post_init__(self) -> None:
@@ -280,7 +359,8 @@ class PlantParameters:
                 f"{self.arm_mode_frequencies_extended!r}"
             )
         for name in ("arm_mode_frequencies_extended", "arm_mode_exponents",
-                     "arm_mode_damping", "arm_mode_participation"):
+                     "arm_mode_damping", "arm_mode_participation",
+                     "arm_mode_effective_mass"):
             _tuple_of(name, getattr(self, name), n)
         for i, f in enumerate(self.arm_mode_frequencies_extended):
             if not f > 0.0:
@@ -298,6 +378,18 @@ class PlantParameters:
                     f"arm_mode_participation[{i}] must be in [-{MAX_PARTICIPATION}, "
                     f"{MAX_PARTICIPATION}] (a probe tip factor phi_i Gamma_i), got {p!r}"
                 )
+        for i, m in enumerate(self.arm_mode_effective_mass):
+            if not 0.0 < m <= 1000.0:
+                raise ValueError(
+                    f"arm_mode_effective_mass[{i}] must be in (0, 1000] kg, got {m!r}")
+        if isinstance(self.filter_order, bool) or not isinstance(self.filter_order, int) \
+                or self.filter_order not in FILTER_ORDERS:
+            raise ValueError(
+                f"filter_order must be an even integer in {list(FILTER_ORDERS)}, "
+                f"got {self.filter_order!r}")
+        if self.filter_type not in FILTER_TYPES:
+            raise ValueError(
+                f"filter_type must be one of {list(FILTER_TYPES)}, got {self.filter_type!r}")
         if not 0.0 < self.drive_mode_damping < 1.0:
             raise ValueError(f"drive_mode_damping must be in (0, 1), got {self.drive_mode_damping!r}")
         if not abs(_finite("drive_mode_participation", self.drive_mode_participation)) \

@@ -142,6 +142,41 @@ def test_parameters_and_tunable_arm_extension(fmu_dir):
     assert not np.array_equal(got[:, 0], other[:, 0])  # the seed is used
 
 
+def test_disturbance_inputs_and_filter_parameters(fmu_dir):
+    # the plant FMU with a steeper Bessel filter, floor vibration and probe
+    # touches as inputs equals the Python plant bit for bit
+    from fmpy import read_model_description
+
+    md = {v.name: v for v in read_model_description(str(fmu_dir / "CMMPlant.fmu")).modelVariables}
+    for name, unit in (("base_acceleration", "m/s2"), ("probe_force", "N")):
+        v = md[name]
+        assert (v.causality, v.type, v.unit, float(v.start)) == ("input", "Real", unit, 0.0)
+    assert (md["filter_order"].type, md["filter_order"].start) == ("Integer", "2")
+    assert (md["filter_type"].type, md["filter_type"].start) == ("Integer", "0")
+    rng = np.random.default_rng(3)
+    u = _u(N)
+    ab = 0.2 * rng.standard_normal(N)
+    fp = np.where((np.arange(N) % 100) < 2, 15.0, 0.0)
+    params = dict(filter_order=4, filter_type="bessel", arm_extension=0.6)
+    f = Fmu(fmu_dir / "CMMPlant.fmu", params={**params, "filter_type": 1})  # 1 = bessel
+    try:
+        assert f.get("filter_type") == 1 and f.get("filter_order") == 4
+        rows = []
+        for k in range(N):
+            f.set("base_acceleration", ab[k])
+            f.set("probe_force", fp[k])
+            rows.append(f.step(float(u[k])))
+        got = np.array(rows)
+    finally:
+        f.close()
+    plant = CMMPlant(PlantParameters(**params))
+    ref = np.array([tuple(plant.step(float(u[k]), H, base_acceleration=float(ab[k]),
+                                     probe_force=float(fp[k]))) for k in range(N)])
+    assert np.array_equal(_bits(got), _bits(ref))
+    plain = _python_run(PlantParameters(**params), u, [H] * N)
+    assert np.max(np.abs(ref[:, 0] - plain[:, 0])) > 0.01  # the inputs are used
+
+
 def test_variable_communication_steps(fmu_dir):
     u = _u(120)
     hs = np.resize([0.001, 0.0025, 0.004, 0.0005], 120)
