@@ -112,7 +112,8 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from .parameters import PlantParameters, STANDARD_GRAVITY, _check_extension, _finite
+from .parameters import STANDARD_GRAVITY, PlantParameters, check_extension
+from .validation import check_real
 
 __all__ = [
     "CMMPlant",
@@ -253,7 +254,7 @@ def continuous_matrices(
     C : ndarray, shape (1, n)
         Output matrix to the noiseless measured signal before bias [V].
     """
-    e = params.arm_extension if extension is None else _check_extension(extension)
+    e = params.arm_extension if extension is None else check_extension(extension)
     c = float(coupling)
     if not 0.0 <= c <= 1.0:
         raise ValueError(f"coupling must be in [0, 1], got {coupling!r}")
@@ -469,7 +470,7 @@ class CMMPlant:
         e : float
             New extension in [0, 1].
         """
-        self._e = _check_extension(e)
+        self._e = check_extension(e)
 
     def step(self, u: float, h: float, *, base_acceleration: float = 0.0,
              probe_force: float = 0.0) -> PlantOutputs:
@@ -493,15 +494,15 @@ class CMMPlant:
             Outputs at ``t + h`` (with the next noise sample).
         """
         if type(u) is not float or not math.isfinite(u):
-            u = _finite("u", u)
+            u = check_real("u", u)
         if type(h) is not float:
-            h = _finite("h", h)
+            h = check_real("h", h)
         if not (h > 0.0 and math.isfinite(h)):
             raise ValueError(f"h must be finite and > 0 s, got {h!r}")
         disturbed = base_acceleration != 0.0 or probe_force != 0.0
         if disturbed:
-            d = np.array([_finite("base_acceleration", base_acceleration),
-                          _finite("probe_force", probe_force)])
+            d = np.array([check_real("base_acceleration", base_acceleration),
+                          check_real("probe_force", probe_force)])
         # the command arrives at the servo after the transport delay
         self._pend_off.append(self._tau)
         self._pend_u.append(u)
@@ -669,7 +670,7 @@ class CMMPlant:
             raise ValueError(
                 f"state pending_offsets and pending_u must have equal lengths, got {off.size} and {pu.size}"
             )
-        e = _check_extension(state["arm_extension"])
+        e = check_extension(state["arm_extension"])
         rng = np.random.Generator(np.random.PCG64())
         rng.bit_generator.state = {
             "bit_generator": "PCG64",

@@ -1,4 +1,12 @@
-"""Every physical parameter of the CMM X-axis plant, in one documented place.
+"""Every physical parameter of the CMM X-axis plant: one validated table.
+
+:data:`PARAMETER_SPECS` declares each parameter once (name, type, default,
+allowed range, unit, one-line description; per-mode fields have one value per
+arm mode); :class:`PlantParameters` (frozen) is built on it and validates
+every value at construction; :meth:`PlantParameters.to_fmi` and
+:meth:`PlantParameters.from_fmi` map it to the plant FMU's parameters (a
+per-mode field ``f`` is the scalars ``f[1]`` .. ``f[K]``), which the FMU
+declares from the same table.
 
 The plant (see :mod:`plant_models.cmm_plant`) is the X axis of a
 horizontal-arm coordinate-measuring machine (paper section 3): a velocity
@@ -8,11 +16,11 @@ end of the arm (1000 mV/g) is read through a 50 Hz anti-aliasing low-pass.
 
 Sources used in the field comments below:
 
-* **paper** -- ``/work/shared/paper.txt`` section 3 (400 Hz sampling, 50 Hz
-  low-pass, 1000 mV/g accelerometer, Fig. 3 and Fig. 4 peak frequencies,
-  velocity servo, no position loop in the experiment).
-* **notes** -- ``/work/shared/paper-notes.md`` "Plant facts" (cantilever
-  scaling ``L^-1.5`` .. ``L^-2``, B(1) ~ 0, 30.8 Hz is a drive effect).
+* **paper** -- the paper, section 3 (400 Hz sampling, 50 Hz low-pass,
+  1000 mV/g accelerometer, the peak frequencies of Figs. 3 and 4, velocity
+  servo, no position loop in the experiment); its Fig. 4 shows the 30.8 Hz
+  peak moving +X only (a drive effect); the model's acceleration output has
+  no steady gain (B(1) ~ 0).
 * **textbook** -- structural dynamics of beams (Blevins, *Formulas for
   natural frequency and mode shape*): cantilever natural frequency
   ``f ~ sqrt(EI / (m L^3))`` (tip mass dominant, ``L^-1.5``) to
@@ -27,17 +35,20 @@ Sources used in the field comments below:
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Dict, Tuple
+from typing import Any, Dict, Mapping, Tuple
 
 from .beam import (
     cantilever_tip_mass_modal_masses,
     cantilever_tip_mass_tip_factors,
     length_exponent,
 )
+from .validation import ParameterSpec
 
 __all__ = [
+    "PARAMETER_SPECS",
+    "SPEC_BY_NAME",
+    "check_extension",
     "PlantParameters",
     "PRESETS",
     "STANDARD_GRAVITY",
@@ -55,7 +66,7 @@ __all__ = [
 #: Standard gravity [m/s^2] (CGPM 1901), used for the 1000 mV/g sensitivity.
 STANDARD_GRAVITY: float = 9.80665
 
-#: ``arm_extension`` of the preset plant FMUs (CONTRACT.md: CMMPlant_retracted,
+#: ``arm_extension`` of the preset plant FMUs (CMMPlant_retracted,
 #: CMMPlant_mid, CMMPlant_extended).
 PRESETS: Dict[str, float] = {"retracted": 0.0, "mid": 0.5, "extended": 1.0}
 
@@ -106,37 +117,106 @@ FILTER_ORDERS: Tuple[int, ...] = (2, 4, 6, 8)
 MAX_PARTICIPATION: float = 2.0
 
 
-def _finite(name: str, value: float) -> float:
-    if isinstance(value, (str, bytes, bool)):
-        raise ValueError(f"{name} must be a real number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
+_S = ParameterSpec
+_INF = None
+#: Every plant parameter, in FMI declaration order (units are FMI unit names).
+PARAMETER_SPECS: Tuple[ParameterSpec, ...] = (
+    _S("arm_extension", float, 1.0, 0.0, 1.0, "1",
+       "Horizontal arm extension: 0 = fully retracted, 1 = fully extended "
+       "(tunable: may change during a run)", variability="tunable"),
+    _S("noise_std", float, 0.002, 0.0, _INF, "V",
+       "Standard deviation of the white measurement noise added to each sample"),
+    _S("sensor_bias", float, 0.01, _INF, _INF, "V",
+       "Constant offset (mean) of the measured signal"),
+    _S("seed", int, 0, 0, 2 ** 31 - 1, "1",
+       "Seed of the measurement-noise generator (same seed, same run)"),
+    _S("servo_gain", float, 0.05, 0.0, _INF, "m/(s.V)",
+       "Velocity-servo gain from command to steady carriage velocity", min_inclusive=False),
+    _S("servo_frequency", float, 12.0, 0.0, _INF, "Hz",
+       "Natural frequency of the closed velocity loop", min_inclusive=False),
+    _S("servo_damping", float, 0.8, 0.0, _INF, "1",
+       "Damping ratio of the closed velocity loop", min_inclusive=False),
+    _S("servo_delay", float, 0.003, 0.0, _INF, "s",
+       "Transport delay from command to servo (D/A, amplifier)"),
+    _S("arm_length_retracted", float, 0.5, 0.0, _INF, "m",
+       "Free overhang of the arm at arm_extension = 0", min_inclusive=False),
+    _S("arm_length_extended", float, 1.3, 0.0, _INF, "m",
+       "Free overhang of the arm at arm_extension = 1 (>= arm_length_retracted)",
+       min_inclusive=False),
+    _S("arm_mode_frequencies_extended", float, (14.0, 21.2, 26.5, 34.2), 0.0, _INF, "Hz",
+       "Natural frequency of the arm mode at full extension", min_inclusive=False,
+       per_mode=True),
+    _S("arm_mode_exponents", float, (ARM_BENDING_EXPONENT, 2.0, 2.0, 2.0), 0.0, 3.0, "1",
+       "Exponent p of the arm mode's length scaling f(e) = f_ext (L_e / L(e))^p",
+       per_mode=True),
+    _S("arm_mode_damping", float, (0.02, 0.015, 0.015, 0.015), 0.0, 1.0, "1",
+       "Modal damping ratio of the arm mode", min_inclusive=False, max_inclusive=False,
+       per_mode=True),
+    _S("arm_mode_participation", float, (ARM_BENDING_TIP_FACTOR, 0.16, 0.13, 0.11),
+       -MAX_PARTICIPATION, MAX_PARTICIPATION, "1",
+       "Participation (probe tip factor phi Gamma) of the arm mode in the probe acceleration",
+       per_mode=True),
+    _S("arm_mode_effective_mass", float, (
+        ARM_BENDING_EFFECTIVE_MASS,
+        round(0.16 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
+        round(0.13 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
+        round(0.11 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
+    ), 0.0, 1000.0, "kg",
+       "Effective modal mass of the arm mode (the probe_force input drives it)",
+       min_inclusive=False, per_mode=True),
+    _S("drive_mode_frequency", float, 30.8, 0.0, _INF, "Hz",
+       "Natural frequency of the drive mode (coupled moving +X only)", min_inclusive=False),
+    _S("drive_mode_damping", float, 0.02, 0.0, 1.0, "1",
+       "Damping ratio of the drive mode", min_inclusive=False, max_inclusive=False),
+    _S("drive_mode_participation", float, 0.12, -MAX_PARTICIPATION, MAX_PARTICIPATION, "1",
+       "Participation of the drive mode in the probe acceleration"),
+    _S("direction_velocity", float, 0.001, 0.0, _INF, "m/s",
+       "Velocity scale of the smooth direction switch of the drive coupling",
+       min_inclusive=False),
+    _S("filter_cutoff", float, 50.0, 0.0, _INF, "Hz",
+       "Cut-off (-3 dB) of the anti-aliasing low-pass", min_inclusive=False),
+    _S("filter_order", int, 2, 2, 8, "1",
+       "Order of the anti-aliasing low-pass (a cascade of 2nd-order sections)",
+       choices=FILTER_ORDERS),
+    _S("filter_type", str, "butterworth", None, None, "1",
+       "Design of the anti-aliasing low-pass (FMI code: 0 = butterworth, 1 = bessel)",
+       choices=FILTER_TYPES),
+    _S("accelerometer_sensitivity", float, 1.0, 0.0, _INF, "V/g",
+       "Sensitivity of accelerometer and amplifier", min_inclusive=False),
+)
+
+#: The specs by field name.
+SPEC_BY_NAME: Dict[str, ParameterSpec] = {sp.name: sp for sp in PARAMETER_SPECS}
 
 
-def _positive(name: str, value: float) -> None:
-    if not _finite(name, value) > 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
+def check_extension(e: Any) -> float:
+    """Validate an arm extension (the bounds of ``arm_extension`` in :data:`PARAMETER_SPECS`).
+
+    Parameters
+    ----------
+    e : float
+        Arm extension.
+
+    Returns
+    -------
+    float
+    """
+    return SPEC_BY_NAME["arm_extension"].check(e)
 
 
-def _tuple_of(name: str, value, n: int) -> None:
-    if not isinstance(value, tuple):
-        raise ValueError(f"{name} must be a tuple of floats, got {value!r}")
-    if len(value) != n:
-        raise ValueError(
-            f"{name} must have {n} entries (one per arm mode), got {len(value)}: {value!r}"
-        )
-    for i, v in enumerate(value):
-        _finite(f"{name}[{i}]", v)
+def _default(name: str) -> Any:
+    return SPEC_BY_NAME[name].default
 
 
 @dataclass(frozen=True)
 class PlantParameters:
     """Physical parameters of the CMM X-axis plant (frozen, validated).
+
+    Every field is declared (type, default, range, unit, one-line
+    description) in :data:`PARAMETER_SPECS` and validated against it at
+    construction; per-mode fields accept any sequence and are stored as
+    tuples of float, all of the length of ``arm_mode_frequencies_extended``.
+    Below, the physics and the source of each default.
 
     All frequencies are in Hz, times in s, lengths in m, velocities in m/s.
     Tuples ``arm_mode_*`` have one entry per arm mode (same order).
@@ -195,8 +275,8 @@ class PlantParameters:
         Mode 1 (bending): derived from the tip-mass cantilever
         (:func:`plant_models.beam.length_exponent`) for the probe head of
         fixed mass ``M = ARM_TIP_MASS_RATIO m L_e`` between the default
-        overhangs 0.5 m and 1.3 m: ``p_1 = 1.60`` (between the notes' 1.5, tip
-        mass dominant, and 2, uniform beam). Modes 2-4: 2.0 (notes/textbook:
+        overhangs 0.5 m and 1.3 m: ``p_1 = 1.60`` (between 1.5, tip
+        mass dominant, and 2, uniform beam). Modes 2-4: 2.0 (textbook:
         distributed mass dominates).
     arm_mode_damping : tuple of float
         Modal damping ratios (textbook: 0.01-0.03 for CMM structures; the
@@ -261,7 +341,7 @@ class PlantParameters:
         each value finite, in (0, 1000] kg.
     drive_mode_frequency : float
         Natural frequency [Hz] of the drive (belt / guide) mode, 30.8 Hz
-        (paper Fig. 4; notes: a drive effect, present in +X only).
+        (paper, Fig. 4: a drive effect, present in +X only).
         Independent of the arm extension (it is in the X drive, not the arm).
     drive_mode_damping : float
         Damping ratio of the drive mode, default 0.02 (textbook range).
@@ -298,125 +378,118 @@ class PlantParameters:
         1000 mV/g), with g = 9.80665 m/s^2.
     """
 
-    arm_extension: float = 1.0
-    noise_std: float = 0.002
-    sensor_bias: float = 0.01
-    seed: int = 0
-    servo_gain: float = 0.05
-    servo_frequency: float = 12.0
-    servo_damping: float = 0.8
-    servo_delay: float = 0.003
-    arm_length_retracted: float = 0.5
-    arm_length_extended: float = 1.3
-    arm_mode_frequencies_extended: Tuple[float, ...] = (14.0, 21.2, 26.5, 34.2)
-    arm_mode_exponents: Tuple[float, ...] = (ARM_BENDING_EXPONENT, 2.0, 2.0, 2.0)
-    arm_mode_damping: Tuple[float, ...] = (0.02, 0.015, 0.015, 0.015)
-    arm_mode_participation: Tuple[float, ...] = (ARM_BENDING_TIP_FACTOR, 0.16, 0.13, 0.11)
-    arm_mode_effective_mass: Tuple[float, ...] = (
-        ARM_BENDING_EFFECTIVE_MASS,
-        round(0.16 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
-        round(0.13 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
-        round(0.11 ** 2 * 2.0 * ARM_PROBE_MODAL_MASS, 4),
-    )
-    drive_mode_frequency: float = 30.8
-    drive_mode_damping: float = 0.02
-    drive_mode_participation: float = 0.12
-    direction_velocity: float = 0.001
-    filter_cutoff: float = 50.0
-    filter_order: int = 2
-    filter_type: str = "butterworth"
-    accelerometer_sensitivity: float = 1.0
+    arm_extension: float = _default("arm_extension")
+    noise_std: float = _default("noise_std")
+    sensor_bias: float = _default("sensor_bias")
+    seed: int = _default("seed")
+    servo_gain: float = _default("servo_gain")
+    servo_frequency: float = _default("servo_frequency")
+    servo_damping: float = _default("servo_damping")
+    servo_delay: float = _default("servo_delay")
+    arm_length_retracted: float = _default("arm_length_retracted")
+    arm_length_extended: float = _default("arm_length_extended")
+    arm_mode_frequencies_extended: Tuple[float, ...] = _default("arm_mode_frequencies_extended")
+    arm_mode_exponents: Tuple[float, ...] = _default("arm_mode_exponents")
+    arm_mode_damping: Tuple[float, ...] = _default("arm_mode_damping")
+    arm_mode_participation: Tuple[float, ...] = _default("arm_mode_participation")
+    arm_mode_effective_mass: Tuple[float, ...] = _default("arm_mode_effective_mass")
+    drive_mode_frequency: float = _default("drive_mode_frequency")
+    drive_mode_damping: float = _default("drive_mode_damping")
+    drive_mode_participation: float = _default("drive_mode_participation")
+    direction_velocity: float = _default("direction_velocity")
+    filter_cutoff: float = _default("filter_cutoff")
+    filter_order: int = _default("filter_order")
+    filter_type: str = _default("filter_type")
+    accelerometer_sensitivity: float = _default("accelerometer_sensitivity")
 
     def __post_init__(self) -> None:
-        e = _finite("arm_extension", self.arm_extension)
-        if not 0.0 <= e <= 1.0:
-            raise ValueError(f"arm_extension must be in [0, 1], got {self.arm_extension!r}")
-        if _finite("noise_std", self.noise_std) < 0.0:
-            raise ValueError(f"noise_std must be >= 0, got {self.noise_std!r}")
-        _finite("sensor_bias", self.sensor_bias)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative int, got {self.seed!r}")
-        for name in ("servo_gain", "servo_frequency", "arm_length_retracted",
-                     "arm_length_extended", "drive_mode_frequency",
-                     "direction_velocity", "filter_cutoff",
-                     "accelerometer_sensitivity"):
-            _positive(name, getattr(self, name))
-        for name in ("servo_damping",):
-            if not _finite(name, getattr(self, name)) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if _finite("servo_delay", self.servo_delay) < 0.0:
-            raise ValueError(f"servo_delay must be >= 0 s, got {self.servo_delay!r}")
+        # the number of arm modes K is that of arm_mode_frequencies_extended
+        freqs = SPEC_BY_NAME["arm_mode_frequencies_extended"].check(
+            self.arm_mode_frequencies_extended)
+        for spec in PARAMETER_SPECS:
+            value = spec.check(getattr(self, spec.name), len(freqs) if spec.per_mode else None)
+            object.__setattr__(self, spec.name, value)
         if not self.arm_length_retracted <= self.arm_length_extended:
             raise ValueError(
                 "arm_length_retracted must be <= arm_length_extended, got "
                 f"{self.arm_length_retracted!r} > {self.arm_length_extended!r}"
             )
-        n = len(self.arm_mode_frequencies_extended) if isinstance(
-            self.arm_mode_frequencies_extended, tuple) else -1
-        if n < 0:
+
+    # ------------------------------------------------------------------ FMI names
+    @property
+    def n_modes(self) -> int:
+        """Number of arm modes K (the length of every per-mode field)."""
+        return len(self.arm_mode_frequencies_extended)
+
+    def to_fmi(self) -> Dict[str, Any]:
+        """The plant FMU's parameter values by FMI name.
+
+        Returns
+        -------
+        dict
+            ``name -> value`` for every field; a per-mode field ``f`` as
+            ``f[1]`` .. ``f[K]``; ``filter_type`` as its Integer code.
+        """
+        out: Dict[str, Any] = {}
+        for spec in PARAMETER_SPECS:
+            value = getattr(self, spec.name)
+            if spec.per_mode:
+                out.update(zip(spec.fmi_names(self.n_modes), value))
+            else:
+                out[spec.name] = spec.to_fmi(value)
+        return out
+
+    @classmethod
+    def from_fmi(cls, values: Mapping[str, Any], n_modes: int | None = None) -> "PlantParameters":
+        """Parameters from plant FMU parameter values by FMI name.
+
+        Parameters
+        ----------
+        values : mapping
+            ``name -> value`` with FMI names (as :meth:`to_fmi`); names not
+            given take their defaults (a per-mode entry its mode's default).
+        n_modes : int, optional
+            Number of arm modes K (default: that of the defaults, 4).
+
+        Raises
+        ------
+        ValueError
+            A name that is not a plant FMU parameter, or an invalid value.
+        """
+        k = len(_default("arm_mode_frequencies_extended")) if n_modes is None else n_modes
+        known = {name: spec for spec in PARAMETER_SPECS for name in spec.fmi_names(k)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
             raise ValueError(
-                "arm_mode_frequencies_extended must be a tuple of floats, got "
-                f"{self.arm_mode_frequencies_extended!r}"
-            )
-        for name in ("arm_mode_frequencies_extended", "arm_mode_exponents",
-                     "arm_mode_damping", "arm_mode_participation",
-                     "arm_mode_effective_mass"):
-            _tuple_of(name, getattr(self, name), n)
-        for i, f in enumerate(self.arm_mode_frequencies_extended):
-            if not f > 0.0:
-                raise ValueError(f"arm_mode_frequencies_extended[{i}] must be > 0 Hz, got {f!r}")
-        for i, p in enumerate(self.arm_mode_exponents):
-            if not 0.0 <= p <= 3.0:
-                raise ValueError(f"arm_mode_exponents[{i}] must be in [0, 3], got {p!r}")
-        for i, z in enumerate(self.arm_mode_damping):
-            if not 0.0 < z < 1.0:
-                raise ValueError(f"arm_mode_damping[{i}] must be in (0, 1), got {z!r}")
-        # finite (checked above) and within the sanity bound; any sign, no sum rule
-        for i, p in enumerate(self.arm_mode_participation):
-            if not abs(p) <= MAX_PARTICIPATION:
-                raise ValueError(
-                    f"arm_mode_participation[{i}] must be in [-{MAX_PARTICIPATION}, "
-                    f"{MAX_PARTICIPATION}] (a probe tip factor phi_i Gamma_i), got {p!r}"
-                )
-        for i, m in enumerate(self.arm_mode_effective_mass):
-            if not 0.0 < m <= 1000.0:
-                raise ValueError(
-                    f"arm_mode_effective_mass[{i}] must be in (0, 1000] kg, got {m!r}")
-        if isinstance(self.filter_order, bool) or not isinstance(self.filter_order, int) \
-                or self.filter_order not in FILTER_ORDERS:
-            raise ValueError(
-                f"filter_order must be an even integer in {list(FILTER_ORDERS)}, "
-                f"got {self.filter_order!r}")
-        if self.filter_type not in FILTER_TYPES:
-            raise ValueError(
-                f"filter_type must be one of {list(FILTER_TYPES)}, got {self.filter_type!r}")
-        if not 0.0 < self.drive_mode_damping < 1.0:
-            raise ValueError(f"drive_mode_damping must be in (0, 1), got {self.drive_mode_damping!r}")
-        if not abs(_finite("drive_mode_participation", self.drive_mode_participation)) \
-                <= MAX_PARTICIPATION:
-            raise ValueError(
-                f"drive_mode_participation must be in [-{MAX_PARTICIPATION}, "
-                f"{MAX_PARTICIPATION}], got {self.drive_mode_participation!r}"
-            )
+                f"unknown plant parameter(s) {unknown}; expected FMI names such as "
+                f"'noise_std' or 'arm_mode_damping[1]'..'arm_mode_damping[{k}]'")
+        kwargs: Dict[str, Any] = {}
+        for spec in PARAMETER_SPECS:
+            if spec.per_mode:
+                names = spec.fmi_names(k)
+                if any(n in values for n in names):
+                    base = list(spec.default) if len(spec.default) == k else [None] * k
+                    for i, n in enumerate(names):
+                        if n in values:
+                            base[i] = values[n]
+                        elif base[i] is None:
+                            raise ValueError(f"{n} must be given (no default for {k} modes)")
+                    kwargs[spec.name] = tuple(base)
+            elif spec.name in values:
+                kwargs[spec.name] = spec.from_fmi(values[spec.name])
+        return cls(**kwargs)
 
     # ------------------------------------------------------------------
     def arm_length(self, extension: float | None = None) -> float:
         """Free arm overhang ``L(e) = L_r + e (L_e - L_r)`` [m] (``e`` defaults to ``arm_extension``)."""
-        e = self.arm_extension if extension is None else _check_extension(extension)
+        e = self.arm_extension if extension is None else check_extension(extension)
         return self.arm_length_retracted + e * (self.arm_length_extended - self.arm_length_retracted)
 
     def arm_mode_frequencies(self, extension: float | None = None) -> Tuple[float, ...]:
         """Arm mode frequencies [Hz] at extension ``e`` (default ``arm_extension``).
 
-        ``f_i(e) = f_i,ext (L_e / L(e))^p_i`` (cantilever scaling, notes).
+        ``f_i(e) = f_i,ext (L_e / L(e))^p_i`` (cantilever scaling, textbook).
         """
         ratio = self.arm_length_extended / self.arm_length(extension)
         return tuple(f * ratio ** p for f, p in
                      zip(self.arm_mode_frequencies_extended, self.arm_mode_exponents))
-
-
-def _check_extension(e: float) -> float:
-    v = _finite("arm_extension", e)
-    if not 0.0 <= v <= 1.0:
-        raise ValueError(f"arm_extension must be in [0, 1], got {e!r}")
-    return v

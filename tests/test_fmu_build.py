@@ -8,7 +8,6 @@ bytes for the codec's bit-exactness.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 import xml.etree.ElementTree as ET
@@ -92,14 +91,15 @@ def test_model_description_units_descriptions_structure(fmu_dir, name):
     assert sorted(int(u.get("index")) for u in ms.find("Outputs")) == outputs
     assert sorted(int(u.get("index")) for u in ms.find("InitialUnknowns")) == outputs
     # start values: bit-exact PlantParameters defaults, arm_extension preset
-    defaults = PlantParameters()
-    for f in dataclasses.fields(PlantParameters):
-        if f.name in by_name and f.name != "arm_extension":
-            el = list(by_name[f.name][1])[0]
-            assert type(getattr(defaults, f.name))(el.get("start")) == getattr(defaults, f.name)
+    # (every parameter by its FMI name: per-mode fields as field[1].., filter_type as its code)
+    defaults = PlantParameters().to_fmi()
+    for fmi_name, value in defaults.items():
+        if fmi_name != "arm_extension":
+            el = list(by_name[fmi_name][1])[0]
+            assert type(value)(el.get("start")) == value, fmi_name
     ext = float(by_name["arm_extension"][1].find("Real").get("start"))
     preset = name.split("_", 1)[1] if "_" in name else None
-    assert ext == (PRESETS[preset] if preset else defaults.arm_extension)
+    assert ext == (PRESETS[preset] if preset else defaults["arm_extension"])
 
 
 @pytest.mark.parametrize("name", PLANTS)

@@ -177,6 +177,55 @@ def test_disturbance_inputs_and_filter_parameters(fmu_dir):
     assert np.max(np.abs(ref[:, 0] - plain[:, 0])) > 0.01  # the inputs are used
 
 
+def test_every_physical_parameter_is_an_fmu_parameter(fmu_dir):
+    # declared from the plant's table: names, types, units, bounds, variability
+    from fmpy import read_model_description
+
+    from plant_models.parameters import PARAMETER_SPECS
+
+    for name in PLANTS:
+        md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+        params = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+        flat = PlantParameters().to_fmi()
+        assert list(params) == list(flat)  # every field, per-mode as field[1]..field[K]
+        assert {v.name for v in md.modelVariables if v.causality == "input"} == {
+            "u", "base_acceleration", "probe_force"}
+        for spec in PARAMETER_SPECS:
+            for fmi_name in spec.fmi_names():
+                v = params[fmi_name]
+                assert v.variability == spec.variability
+                assert v.description and spec.description in v.description
+                if spec.type is float:
+                    assert v.type == "Real" and v.unit == spec.unit
+                    assert (None if v.min is None else float(v.min)) == spec.min
+                    assert (None if v.max is None else float(v.max)) == spec.max
+                else:
+                    assert v.type == "Integer"
+        assert [n for n, v in params.items() if v.variability == "tunable"] == ["arm_extension"]
+
+
+def test_per_mode_parameters_through_fmi(fmu_dir):
+    u = _u(N)
+    values = {"arm_mode_frequencies_extended[1]": 12.5, "arm_mode_damping[1]": 0.008,
+              "arm_mode_participation[2]": -0.25, "arm_mode_effective_mass[1]": 5.0,
+              "filter_order": 6, "filter_type": 1, "servo_frequency": 15.0}
+    f = Fmu(fmu_dir / "CMMPlant_extended.fmu", "modes", params=values)
+    try:
+        got = f.run(u)
+        # a fixed per-mode parameter cannot change after initialization: refused, kept
+        from fmpy.fmi1 import FMICallException
+
+        with pytest.raises(FMICallException):
+            f.set("arm_mode_damping[2]", 1.5)
+        assert f.get("arm_mode_damping[2]") == PlantParameters().arm_mode_damping[1]
+    finally:
+        f.close()
+    ref = _python_run(PlantParameters.from_fmi({**values, "arm_extension": 1.0}), u, [H] * N)
+    assert np.array_equal(_bits(got), _bits(ref))
+    default = _python_run(PlantParameters(), u, [H] * N)
+    assert np.max(np.abs(ref[:, 0] - default[:, 0])) > 0.01  # the values are used
+
+
 def test_variable_communication_steps(fmu_dir):
     u = _u(120)
     hs = np.resize([0.001, 0.0025, 0.004, 0.0005], 120)

@@ -150,43 +150,48 @@ weights = [40, 20, 50, 35, 20, 30, 1, 40, 30, len(ESCAPING), 29]
 MAY_BE_VALID = {"re-signed value mutation"}
 for kind, w in zip(kinds, weights):
     for i in range(w):
-        if kind == "random":
-            b = rand_bytes(int(rng.integers(0, 4096)))
-        elif kind == "magic+random":
-            b = sc.MAGIC + rand_bytes(int(rng.integers(0, 512)))
-        elif kind == "bit flips":
-            b = bytearray(raw)
-            for _ in range(int(rng.integers(1, 9))):
-                j = int(rng.integers(0, len(b)))
-                b[j] ^= 1 << int(rng.integers(0, 8))
-            b = bytes(b)
-        elif kind == "truncated":
-            b = raw[:int(rng.integers(0, len(raw)))]
-        elif kind == "extended":
-            b = raw + rand_bytes(int(rng.integers(1, 64)))
-        elif kind == "insert/delete":
-            j = int(rng.integers(0, len(raw)))
-            b = (raw[:j] + rand_bytes(int(rng.integers(1, 16))) + raw[j:]) if i % 2 else \
-                (raw[:j] + raw[j + int(rng.integers(1, 16)):])
-        elif kind == "foreign":
-            b = foreign
-        elif kind.startswith("re-signed"):
-            chars = list(b'{}[]",:' if "structural" in kind else b"0123456789-abtvdsn+.")
-            p = bytearray(payload)
-            for _ in range(int(rng.integers(1, 6))):
-                j = int(rng.integers(0, len(p)))
-                if "structural" in kind:
-                    # replace a structural character by another one (JSON or tree broken)
-                    while chr(p[j]) not in '{}[]",:':
-                        j = (j + 1) % len(p)
-                    p[j] = int(rng.choice([c for c in chars if c != p[j]]))
-                else:
-                    p[j] = int(rng.choice(chars))
-            b = signed(bytes(p), mid, fp)
-        elif kind == "escaping payload":
-            b = signed(ESCAPING[i], mid, fp)
-        else:
-            b = wrong_contents(i)
+        # a mutation can give the original bytes back (two flips of one bit, a
+        # character replaced by itself): draw again, so that every blob differs
+        for _attempt in range(20):
+            if kind == "random":
+                b = rand_bytes(int(rng.integers(0, 4096)))
+            elif kind == "magic+random":
+                b = sc.MAGIC + rand_bytes(int(rng.integers(0, 512)))
+            elif kind == "bit flips":
+                b = bytearray(raw)
+                for _ in range(int(rng.integers(1, 9))):
+                    j = int(rng.integers(0, len(b)))
+                    b[j] ^= 1 << int(rng.integers(0, 8))
+                b = bytes(b)
+            elif kind == "truncated":
+                b = raw[:int(rng.integers(0, len(raw)))]
+            elif kind == "extended":
+                b = raw + rand_bytes(int(rng.integers(1, 64)))
+            elif kind == "insert/delete":
+                j = int(rng.integers(0, len(raw)))
+                b = (raw[:j] + rand_bytes(int(rng.integers(1, 16))) + raw[j:]) if i % 2 else \
+                    (raw[:j] + raw[j + int(rng.integers(1, 16)):])
+            elif kind == "foreign":
+                b = foreign
+            elif kind.startswith("re-signed"):
+                chars = list(b'{}[]",:' if "structural" in kind else b"0123456789-abtvdsn+.")
+                p = bytearray(payload)
+                for _ in range(int(rng.integers(1, 6))):
+                    j = int(rng.integers(0, len(p)))
+                    if "structural" in kind:
+                        # replace a structural character by another one (JSON or tree broken)
+                        while chr(p[j]) not in '{}[]",:':
+                            j = (j + 1) % len(p)
+                        p[j] = int(rng.choice([c for c in chars if c != p[j]]))
+                    else:
+                        p[j] = int(rng.choice(chars))
+                b = signed(bytes(p), mid, fp)
+            elif kind == "escaping payload":
+                b = signed(ESCAPING[i], mid, fp)
+            else:
+                b = wrong_contents(i)
+            if b != raw:
+                break
         if b != raw:
             blobs.append((kind, b))
 blobs = blobs[:n_blobs]
