@@ -24,7 +24,7 @@ import pytest
 
 from sac_fmu.campaign import SpecError, prepare, run_campaign
 from sac_fmu.campaign.runner import ramp_reference
-from sac_fmu.campaign.spec import (FmuVariable, FmuVariables, expand_runs, load_spec)
+from sac_fmu.campaign.spec import expand_runs, load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.fmu
@@ -329,29 +329,6 @@ def test_scheduler_and_workers_as_subprocesses_survive_a_killed_worker(sac_dist,
 
 # ------------------------------------------------------------------ the plant family
 
-def _family_fmu_variables() -> FmuVariables:
-    """The plant FMU's parameters as the family needs them (declared by the plant table)."""
-    import dataclasses
-
-    from plant_models import PlantParameters
-
-    d = PlantParameters()
-    params = {}
-    for f in dataclasses.fields(PlantParameters):
-        v = getattr(d, f.name)
-        if isinstance(v, tuple):
-            for i, x in enumerate(v, start=1):
-                params[f"{f.name}[{i}]"] = FmuVariable(f"{f.name}[{i}]", "Real", "fixed", x,
-                                                       None, None)
-        else:
-            typ = "Integer" if isinstance(v, int) else "Real"
-            var = "tunable" if f.name == "arm_extension" else "fixed"
-            lo, hi = (0.0, 1.0) if f.name == "arm_extension" else (None, None)
-            params[f.name] = FmuVariable(f.name, typ, var, v, lo, hi)
-    params["filter_order"] = FmuVariable("filter_order", "Integer", "fixed", 2, 1, 8)
-    return FmuVariables(Path("CMMPlant.fmu"), "0" * 64, params, ())
-
-
 def test_family_spec_draws_the_same_plants_as_sample_family_plant(sac_dist):
     """campaigns/family.toml against plant_models.family (a second implementation)."""
     from plant_models.family import FAMILY_TABLE, draw_family_plant, sample_family_plant
@@ -360,7 +337,8 @@ def test_family_spec_draws_the_same_plants_as_sample_family_plant(sac_dist):
     spec = load_spec(ROOT / "campaigns" / "family.toml")
     assert spec.plants >= 200 and spec.cycles >= 2
     ctrl = read_fmu_variables(sac_dist / "SupervisoryAdaptiveController.fmu")
-    runs = expand_runs(spec, _family_fmu_variables(), ctrl)
+    plant = read_fmu_variables(sac_dist / "CMMPlant.fmu")
+    runs = expand_runs(spec, plant, ctrl)  # validated against the plant FMU
     assert len(runs) == spec.plants * len(spec.seeds)
     drawn = [n for n in runs[0].labels if n not in ("plant_index", "seed", "arm_extension_end")]
     assert drawn == [r.name for r in FAMILY_TABLE if r.name != "arm_extension_drift"]

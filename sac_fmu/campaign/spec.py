@@ -28,13 +28,11 @@ variable's declared limits, and every run's controller parameters pass
 """
 from __future__ import annotations
 
-import dataclasses
 import difflib
 import hashlib
 import itertools
 import json
 import math
-import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -497,14 +495,12 @@ def run_id(config: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-_INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
-
-
 def plant_parameters_check(values: Mapping[str, Any]) -> None:
-    """Check plant values with :class:`plant_models.PlantParameters` (names as in the FMU).
+    """Check plant FMU parameter values with :class:`plant_models.PlantParameters`.
 
-    Scalar fields by name, tuple fields as ``field[i]`` (1-based); names that
-    are not fields of the dataclass (FMU-only parameters) are left to the FMU.
+    Through :meth:`plant_models.PlantParameters.from_fmi` (FMI names, a
+    per-mode field as ``field[i]``): the plant's own cross-checks, e.g.
+    ``arm_length_retracted <= arm_length_extended``.
 
     Raises
     ------
@@ -513,22 +509,7 @@ def plant_parameters_check(values: Mapping[str, Any]) -> None:
     """
     from plant_models import PlantParameters
 
-    base = PlantParameters()
-    fields = {f.name for f in dataclasses.fields(PlantParameters)}
-    scal: dict[str, Any] = {}
-    tup: dict[str, list] = {}
-    for name, v in values.items():
-        m = _INDEXED.match(name)
-        if m and m.group(1) in fields and isinstance(getattr(base, m.group(1)), tuple):
-            f, i = m.group(1), int(m.group(2))
-            t = tup.setdefault(f, list(getattr(base, f)))
-            if not 1 <= i <= len(t):
-                raise ValueError(f"{name}: index must be in 1..{len(t)}, got {i}")
-            t[i - 1] = v
-        elif name in fields:
-            scal[name] = v
-    kw = {**scal, **{f: tuple(t) for f, t in tup.items()}}
-    dataclasses.replace(base, **kw)
+    PlantParameters.from_fmi(dict(values))
 
 
 def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariables,
