@@ -107,6 +107,9 @@ def test_bad_plant_entries_are_refused_naming_them(sac_dist, tmp_path, extra, ne
     ("[campaign]\nseeds = [0, 0]\n", "seeds repeat"),
     ("[plant]\nseed = 1\n", "[campaign] seeds"),
     ("[campaign]\nname = 'x'\n[plant\n", "not valid TOML"),
+    ("[baseline]\nmax_delay = -0.1\n", "max_delay must be >= 0"),
+    ("[baseline]\nramp_samples = [0, 10]\n", "ramp_samples must be"),
+    ("[fault]\nkind = \"sensor stuk\"\n", "did you mean 'sensor stuck'"),
 ])
 def test_bad_specs_are_refused_naming_the_key(sac_dist, tmp_path, text, needle):
     spec = tmp_path / "bad.toml"

@@ -17,7 +17,9 @@ master, on the same plant (same parameters, same noise seed, same drift):
     no feedback; ``L`` is the best of the spec's ``ramp_samples`` (largest
     mean J improvement over the run's events) whose largest motion delay
     stays within the controller's own largest motion delay in the run (the
-    same motion budget; ``L = 1``, no ramp, is always admissible).
+    same motion budget), at most ``ramp_max_delay`` (0.1 s: the project's
+    motion-delay limit; a controller that slows the motion more gives the
+    ramp no more); ``L = 1``, no ramp, is always admissible.
 
 Every cycle of the motion program is measured on its own (its record cut
 out, the events of one program): cycle 1 is the cold start, cycles 2+ warm.
@@ -239,6 +241,8 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     m_with, m_ff = per_cycle(with_), per_cycle(ff)
     delays = [cm[e]["motion_delay"] for cm in m_with for e in EVENT_NAMES]
     budget = max(0.0, float(np.nanmax(delays))) if np.any(np.isfinite(delays)) else 0.0
+    # a controller that slows the motion beyond the budget gives the ramp no more
+    budget = min(budget, float(config.get("ramp_max_delay", 0.1)))
     best = None
     for L in config["ramp_samples"]:
         r = open_loop(ramp_reference(prog.u_ref, int(L))) if L > 1 else without

@@ -52,7 +52,7 @@ _CAMPAIGN_KEYS = {"name": str, "description": str, "plant_fmu": str, "cycles": i
                   "seeds": list, "plants": int, "family_seed": int, "timeout": float,
                   "drift_step": float, "kind": str}
 _MOTION_KEYS = ("speed", "move", "rest", "lead")
-_BASELINE_KEYS = ("ramp_samples",)
+_BASELINE_KEYS = ("ramp_samples", "max_delay")
 _SECTIONS = ("campaign", "motion", "baseline", "controller", "plant", "fault")
 _FAULT_KEYS = ("kind", "cycle")
 #: Faults a campaign can inject (:func:`scenarios.faults.faults_for`, timed on
@@ -197,6 +197,13 @@ class CampaignSpec:
         Controller parameter preset the values override.
     ramp_samples : tuple of int
         Ramp lengths tried for the linear-ramp baseline (samples).
+    ramp_max_delay : float
+        Upper bound of the ramp's motion budget (s): the budget is the
+        controller's largest motion delay in the run, at most this.
+    faults : tuple of str
+        Faults injected (a grid; empty: none).
+    fault_cycle : int
+        Cycle (1-based) of the fault.
     """
 
     path: Path
@@ -214,6 +221,7 @@ class CampaignSpec:
     plant: dict = field(default_factory=dict)
     controller_preset: str = "default"
     ramp_samples: tuple = (1, 10, 20, 30, 40, 50, 60)
+    ramp_max_delay: float = 0.1
     faults: tuple = ()
     fault_cycle: int = 3
 
@@ -325,6 +333,9 @@ def load_spec(path: Path | str) -> CampaignSpec:
         raise SpecError(f"[baseline] ramp_samples must be a non-empty list of integers >= 1, "
                         f"got {ramps!r}")
     ramps = tuple(sorted(set(ramps) | {1}))  # 1 = no ramp, always feasible
+    max_delay = _num("[baseline] max_delay", base.get("max_delay", 0.1), float)
+    if not max_delay >= 0:
+        raise SpecError(f"[baseline] max_delay must be >= 0 s, got {max_delay!r}")
 
     ctrl = dict(doc.get("controller", {}))
     preset = ctrl.pop("preset", "default")
@@ -366,7 +377,8 @@ def load_spec(path: Path | str) -> CampaignSpec:
         plant_fmu=c.get("plant_fmu", "CMMPlant.fmu"), cycles=cycles, seeds=tuple(seeds),
         plants=plants, family_seed=c.get("family_seed", 0), timeout=timeout,
         drift_step=drift_step, motion=motion, controller=controller, plant=plant,
-        controller_preset=preset, ramp_samples=ramps, faults=tuple(kinds),
+        controller_preset=preset, ramp_samples=ramps, ramp_max_delay=max_delay,
+        faults=tuple(kinds),
         fault_cycle=fault_cycle)
 
 
@@ -662,6 +674,7 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                     "motion": mvals,
                     "cycles": spec.cycles,
                     "ramp_samples": list(spec.ramp_samples),
+                    "ramp_max_delay": spec.ramp_max_delay,
                     "timeout": spec.timeout,
                 }
                 if g_fault:
