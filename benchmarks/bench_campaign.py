@@ -7,7 +7,16 @@ fresh folder, side by side in one process:
 1. ``serial``: every run in this process, in order, no Dask
    (``--workers 0``);
 2. ``2 workers``: a LocalCluster of two single-threaded worker processes;
-3. ``1 worker``: a LocalCluster of one worker.
+3. ``2 CLI workers``: a ``dask scheduler`` and two ``dask worker``
+   processes (one thread each) started with Dask's command line, each in its
+   own session, as on a cluster; the campaign runs with ``--scheduler``;
+4. ``1 worker``: a LocalCluster of one worker.
+
+On a machine shared with other sessions, Linux's autogroup scheduling
+(``/proc/sys/kernel/sched_autogroup_enabled``) gives every session one fair
+share of the CPU: the processes of one session (the serial run, or the
+LocalCluster's workers, children of this process) share one share, while
+workers started in their own sessions get one each.
 
 Figures:
 
@@ -79,6 +88,31 @@ def _load() -> str:
         return "n/a"
 
 
+def _cli_cluster(tmp: Path, n: int):
+    """A ``dask scheduler`` and ``n`` ``dask worker`` processes, each in its own session."""
+    import socket
+    import subprocess
+
+    from distributed import Client
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp://127.0.0.1:{port}"
+    dask = Path(sys.executable).with_name("dask")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    log = open(tmp / "dask.log", "w")
+    procs = [subprocess.Popen([str(dask), "scheduler", "--host", "127.0.0.1", "--port",
+                               str(port), "--no-dashboard"], stdout=log, stderr=log, env=env,
+                              start_new_session=True)]
+    procs += [subprocess.Popen([str(dask), "worker", addr, "--nthreads", "1", "--no-nanny",
+                                "--no-dashboard"], stdout=log, stderr=log, env=env,
+                               start_new_session=True) for _ in range(n)]
+    with Client(addr, timeout=120) as c:
+        c.wait_for_workers(n, timeout=120)
+    return addr, procs[::-1]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dist", default=str(ROOT / "dist"))
@@ -91,25 +125,44 @@ def main() -> None:
     spec.write_text(SPEC.format(plants=args.plants))
     print(f"load average before: {_load()}", flush=True)
     res = {}
-    for label, workers in (("serial", 0), ("2 workers", 2), ("1 worker", 1)):
+    for label, workers in (("serial", 0), ("2 workers", 2), ("2 CLI workers", None),
+                           ("1 worker", 1)):
+        procs = []
+        scheduler = None
+        if workers is None:
+            scheduler, procs = _cli_cluster(tmp, 2)
         t0 = time.perf_counter()
-        r = run_campaign(spec, tmp / label.replace(" ", "_"), args.dist, workers=workers,
-                         stream=None, plots=False)
+        try:
+            r = run_campaign(spec, tmp / label.replace(" ", "_"), args.dist, workers=workers,
+                             scheduler=scheduler, stream=None, plots=False)
+        finally:
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.wait(timeout=60)
         wall = time.perf_counter() - t0
         runs = {row["run"]: row["wall_time"] for row in r.rows}
         cpu = sum(x.get("cpu_time", math.nan) for x in r.results.values())
         res[label] = (wall, r.startup, sum(runs.values()), len(runs), r)
-        print(f"{label:10s}: {wall:7.1f} s for {len(runs)} runs (start-up {r.startup:.1f} s, "
+        print(f"{label:13s}: {wall:7.1f} s for {len(runs)} runs (start-up {r.startup:.1f} s, "
               f"sum of run wall times {sum(runs.values()):.1f} s, of their CPU times "
               f"{cpu:.1f} s), load {_load()}", flush=True)
     strip = [[{k: v for k, v in row.items() if k != "wall_time"} for row in x[4].rows]
              for x in res.values()]
-    assert strip[0] == strip[1] == strip[2], "rows differ between executions"
+    assert all(s == strip[0] for s in strip), "rows differ between executions"
     ws, _, sum_s, n, _ = res["serial"]
     w2, s2, _, _, _ = res["2 workers"]
+    wc, sc, _, _, _ = res["2 CLI workers"]
     w1, s1, sum_1, _, _ = res["1 worker"]
     print(f"speed-up serial / 2 workers: {ws / (w2 - s2):.2f}x without start-up, "
           f"{ws / w2:.2f}x with start-up ({s2:.1f} s)")
+    print(f"speed-up serial / 2 CLI workers (own sessions): {ws / (wc - sc):.2f}x without "
+          f"start-up, {ws / wc:.2f}x with the connection and FMU transfer ({sc:.1f} s)")
+    cpu = {k: sum(x.get("cpu_time", math.nan) for x in v[4].results.values()) / v[3]
+           for k, v in res.items()}
+    print("CPU time per run: " + ", ".join(f"{k} {v:.2f} s" for k, v in cpu.items()))
+    print(f"bound with two free cores (2 x serial CPU per run / 2-worker CPU per run): "
+          f"{2 * cpu['serial'] / cpu['2 workers']:.2f}x")
     over = (w1 - s1 - sum_1) / n
     mean_run = sum_1 / n
     print(f"engine overhead per run (1 worker): {1e3 * over:.0f} ms = "
@@ -117,7 +170,7 @@ def main() -> None:
           f"cluster start-up + FMU transfer {s1:.1f} s")
     print(f"serial: mean run {sum_s / n:.2f} s, execution overhead "
           f"{100 * (ws - sum_s) / ws:.1f}% (spec check, result files)")
-    print(f"rows identical in the three executions: yes ({len(strip[0])} rows)")
+    print(f"rows identical in the {len(strip)} executions: yes ({len(strip[0])} rows)")
 
 
 if __name__ == "__main__":

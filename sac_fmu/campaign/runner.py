@@ -19,7 +19,8 @@ master, on the same plant (same parameters, same noise seed, same drift):
     stays within the controller's own largest motion delay in the run (the
     same motion budget), at most ``ramp_max_delay`` (0.1 s: the project's
     motion-delay limit; a controller that slows the motion more gives the
-    ramp no more); ``L = 1``, no ramp, is always admissible.
+    ramp no more); ``L = 1``, no ramp, is always admissible.  The lengths are
+    tried in increasing order, up to the first one over the budget.
 
 Every cycle of the motion program is measured on its own (its record cut
 out, the events of one program): cycle 1 is the cold start, cycles 2+ warm.
@@ -250,7 +251,7 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
         d = [cm[e]["motion_delay"] for cm in mr for e in EVENT_NAMES]
         worst = float(np.nanmax(d)) if np.any(np.isfinite(d)) else 0.0
         if L > 1 and not worst <= budget + 1e-12:
-            continue
+            break  # a longer ramp delays the motion more
         score = float(np.mean([cm[e]["J_improvement"] for cm in mr for e in EVENT_NAMES]))
         if best is None or score > best[0]:
             best = (score, int(L), mr)
