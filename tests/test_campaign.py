@@ -24,7 +24,7 @@ import pytest
 
 from sac_fmu.campaign import SpecError, prepare, run_campaign
 from sac_fmu.campaign.runner import ramp_reference
-from sac_fmu.campaign.spec import (FmuVariable, FmuVariables, expand_runs, load_spec)
+from sac_fmu.campaign.spec import expand_runs, load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.fmu
@@ -107,6 +107,9 @@ def test_bad_plant_entries_are_refused_naming_them(sac_dist, tmp_path, extra, ne
     ("[campaign]\nseeds = [0, 0]\n", "seeds repeat"),
     ("[plant]\nseed = 1\n", "[campaign] seeds"),
     ("[campaign]\nname = 'x'\n[plant\n", "not valid TOML"),
+    ("[baseline]\nmax_delay = -0.1\n", "max_delay must be >= 0"),
+    ("[baseline]\nramp_samples = [0, 10]\n", "ramp_samples must be"),
+    ("[fault]\nkind = \"sensor stuk\"\n", "did you mean 'sensor stuck'"),
 ])
 def test_bad_specs_are_refused_naming_the_key(sac_dist, tmp_path, text, needle):
     spec = tmp_path / "bad.toml"
@@ -119,11 +122,12 @@ def test_bad_specs_are_refused_naming_the_key(sac_dist, tmp_path, text, needle):
 
 
 def test_cli_refuses_a_bad_spec_with_exit_status_2(sac_dist, tmp_path, capsys):
-    from sac_fmu.campaign import main
+    from sac_fmu.cli import main
 
     spec = _spec(tmp_path, extra="'filter_cutof' = 45.0\n")
-    assert main([str(spec), "--dist", str(sac_dist), "--workers", "0",
+    assert main(["campaign", str(spec), "--dist", str(sac_dist), "--workers", "0",
                  "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
     err = capsys.readouterr().err
     assert "'filter_cutof'" in err and "did you mean 'filter_cutoff'" in err
 
@@ -222,7 +226,7 @@ def test_resume_skips_finished_runs_and_only_reproduces_one(sac_dist, tmp_path):
 
 
 def test_failing_runs_are_recorded_and_the_campaign_goes_on(sac_dist, tmp_path, monkeypatch):
-    from scenarios.cosim import CosimError
+    from fmu_src.master import CosimError
     from sac_fmu.campaign import runner
 
     real = runner._simulate
@@ -328,29 +332,6 @@ def test_scheduler_and_workers_as_subprocesses_survive_a_killed_worker(sac_dist,
 
 # ------------------------------------------------------------------ the plant family
 
-def _family_fmu_variables() -> FmuVariables:
-    """The plant FMU's parameters as the family needs them (declared by the plant table)."""
-    import dataclasses
-
-    from plant_models import PlantParameters
-
-    d = PlantParameters()
-    params = {}
-    for f in dataclasses.fields(PlantParameters):
-        v = getattr(d, f.name)
-        if isinstance(v, tuple):
-            for i, x in enumerate(v, start=1):
-                params[f"{f.name}[{i}]"] = FmuVariable(f"{f.name}[{i}]", "Real", "fixed", x,
-                                                       None, None)
-        else:
-            typ = "Integer" if isinstance(v, int) else "Real"
-            var = "tunable" if f.name == "arm_extension" else "fixed"
-            lo, hi = (0.0, 1.0) if f.name == "arm_extension" else (None, None)
-            params[f.name] = FmuVariable(f.name, typ, var, v, lo, hi)
-    params["filter_order"] = FmuVariable("filter_order", "Integer", "fixed", 2, 1, 8)
-    return FmuVariables(Path("CMMPlant.fmu"), "0" * 64, params, ())
-
-
 def test_family_spec_draws_the_same_plants_as_sample_family_plant(sac_dist):
     """campaigns/family.toml against plant_models.family (a second implementation)."""
     from plant_models.family import FAMILY_TABLE, draw_family_plant, sample_family_plant
@@ -359,7 +340,8 @@ def test_family_spec_draws_the_same_plants_as_sample_family_plant(sac_dist):
     spec = load_spec(ROOT / "campaigns" / "family.toml")
     assert spec.plants >= 200 and spec.cycles >= 2
     ctrl = read_fmu_variables(sac_dist / "SupervisoryAdaptiveController.fmu")
-    runs = expand_runs(spec, _family_fmu_variables(), ctrl)
+    plant = read_fmu_variables(sac_dist / "CMMPlant.fmu")
+    runs = expand_runs(spec, plant, ctrl)  # validated against the plant FMU
     assert len(runs) == spec.plants * len(spec.seeds)
     drawn = [n for n in runs[0].labels if n not in ("plant_index", "seed", "arm_extension_end")]
     assert drawn == [r.name for r in FAMILY_TABLE if r.name != "arm_extension_drift"]

@@ -17,7 +17,10 @@ master, on the same plant (same parameters, same noise seed, same drift):
     no feedback; ``L`` is the best of the spec's ``ramp_samples`` (largest
     mean J improvement over the run's events) whose largest motion delay
     stays within the controller's own largest motion delay in the run (the
-    same motion budget; ``L = 1``, no ramp, is always admissible).
+    same motion budget), at most ``ramp_max_delay`` (0.1 s: the project's
+    motion-delay limit; a controller that slows the motion more gives the
+    ramp no more); ``L = 1``, no ramp, is always admissible.  The lengths are
+    tried in increasing order, up to the first one over the budget.
 
 Every cycle of the motion program is measured on its own (its record cut
 out, the events of one program): cycle 1 is the cold start, cycles 2+ warm.
@@ -104,9 +107,10 @@ def fmu_cache_path(digest: str, data: bytes | None = None) -> Path:
 
 
 def _master():
-    from scenarios import cosim
+    """The project's co-simulation master (:mod:`fmu_src.master`)."""
+    from fmu_src import master
 
-    return cosim
+    return master
 
 
 class _Stepper:
@@ -190,7 +194,7 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     from scenarios.metrics import EVENT_NAMES, J_SAMPLES, compare_runs, improvement
     from scenarios.motion import MotionProgram
 
-    cosim = _master()
+    master = _master()
     m = config["motion"]
     cvals = dict(config["controller"])
     h = float(cvals["sample_period"])
@@ -208,17 +212,17 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     ctrl_path = Path(fmu_paths["controller"])
 
     def plant() -> Any:
-        return cosim.FmuInstance(plant_path, "plant", plant_start)
+        return master.FmuInstance(plant_path, "plant", plant_start)
 
     def open_loop(u: np.ndarray) -> dict:
         with plant() as p:
-            r = cosim.open_loop(p, u, h, on_step=stepper)
+            r = master.open_loop(p, u, h, on_step=stepper)
         _check_finite("open loop", r)
         return r
 
     def closed(values: Mapping[str, Any], label: str) -> dict:
-        with plant() as p, cosim.FmuInstance(ctrl_path, "sac", values) as c:
-            r = cosim.closed_loop(p, c, prog.u_ref, prog.direction, h, record=("u_c",),
+        with plant() as p, master.FmuInstance(ctrl_path, "sac", values) as c:
+            r = master.closed_loop(p, c, prog.u_ref, prog.direction, h, record=("u_c",),
                                   on_step=stepper)
         _check_finite(label, r)
         return r
@@ -238,6 +242,8 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
     m_with, m_ff = per_cycle(with_), per_cycle(ff)
     delays = [cm[e]["motion_delay"] for cm in m_with for e in EVENT_NAMES]
     budget = max(0.0, float(np.nanmax(delays))) if np.any(np.isfinite(delays)) else 0.0
+    # a controller that slows the motion beyond the budget gives the ramp no more
+    budget = min(budget, float(config.get("ramp_max_delay", 0.1)))
     best = None
     for L in config["ramp_samples"]:
         r = open_loop(ramp_reference(prog.u_ref, int(L))) if L > 1 else without
@@ -245,7 +251,7 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
         d = [cm[e]["motion_delay"] for cm in mr for e in EVENT_NAMES]
         worst = float(np.nanmax(d)) if np.any(np.isfinite(d)) else 0.0
         if L > 1 and not worst <= budget + 1e-12:
-            continue
+            break  # a longer ramp delays the motion more
         score = float(np.mean([cm[e]["J_improvement"] for cm in mr for e in EVENT_NAMES]))
         if best is None or score > best[0]:
             best = (score, int(L), mr)
@@ -300,7 +306,7 @@ def _fault_columns(rows: list[dict], config: Mapping[str, Any], prog, one, with_
     from scenarios.metrics import EVENT_NAMES, J_SAMPLES, performance_index
     from scenarios.motion import MotionProgram
 
-    cosim = _master()
+    master = _master()
     n1 = len(one.u_ref)
     cycles = len(prog.u_ref) // n1
     named = MotionProgram(u_ref=prog.u_ref, direction=prog.direction, sample_period=h,
@@ -308,23 +314,23 @@ def _fault_columns(rows: list[dict], config: Mapping[str, Any], prog, one, with_
                                   for c in range(cycles) for e in EVENT_NAMES})
     spec = config["fault"]
     fault = next(f for f in F.faults_for(named, int(spec["cycle"]) - 1) if f.name == spec["name"])
-    with cosim.FmuInstance(plant_path, "plant", plant_start) as p, \
-            cosim.FmuInstance(ctrl_path, "sac", cvals) as c:
+    with master.FmuInstance(plant_path, "plant", plant_start) as p, \
+            master.FmuInstance(ctrl_path, "sac", cvals) as c:
         link = F.FaultyLink(c, h, fault)
 
         def on_step(k, plant, controller):
             link.on_step(k, plant, controller)
             stepper(k, plant, controller)
 
-        faulty = cosim.closed_loop(p, link, prog.u_ref, prog.direction, h,
+        faulty = master.closed_loop(p, link, prog.u_ref, prog.direction, h,
                                    record=("u_controller",), on_step=on_step)
     _check_finite("fault run", faulty)
     ref = with_
     if fault.kind == "arm":
         after_arm = {**plant_start, "arm_extension": fault.value}
-        with cosim.FmuInstance(plant_path, "plant", after_arm) as p, \
-                cosim.FmuInstance(ctrl_path, "sac", cvals) as c:
-            ref = cosim.closed_loop(p, c, prog.u_ref, prog.direction, h, record=(),
+        with master.FmuInstance(plant_path, "plant", after_arm) as p, \
+                master.FmuInstance(ctrl_path, "sac", cvals) as c:
+            ref = master.closed_loop(p, c, prog.u_ref, prog.direction, h, record=(),
                                     on_step=_Stepper({}, len(prog.u_ref), stepper.every,
                                                      stepper.deadline))
         _check_finite("arm reference", ref)

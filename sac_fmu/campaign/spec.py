@@ -28,19 +28,19 @@ variable's declared limits, and every run's controller parameters pass
 """
 from __future__ import annotations
 
-import dataclasses
 import difflib
 import hashlib
 import itertools
 import json
 import math
-import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+
+from fmu_src.validation import UsageError
 
 __all__ = ["SpecError", "Distribution", "CampaignSpec", "FmuVariables", "RunSpec", "load_spec",
            "read_fmu_variables", "expand_runs", "file_digest", "run_id", "DISTRIBUTIONS"]
@@ -52,7 +52,7 @@ _CAMPAIGN_KEYS = {"name": str, "description": str, "plant_fmu": str, "cycles": i
                   "seeds": list, "plants": int, "family_seed": int, "timeout": float,
                   "drift_step": float, "kind": str}
 _MOTION_KEYS = ("speed", "move", "rest", "lead")
-_BASELINE_KEYS = ("ramp_samples",)
+_BASELINE_KEYS = ("ramp_samples", "max_delay")
 _SECTIONS = ("campaign", "motion", "baseline", "controller", "plant", "fault")
 _FAULT_KEYS = ("kind", "cycle")
 #: Faults a campaign can inject (:func:`scenarios.faults.faults_for`, timed on
@@ -61,8 +61,12 @@ FAULT_NAMES = ("sensor stuck", "sensor bias step", "actuator saturation", "arm s
 _DIST_KEYS = ("dist", "low", "high", "values", "scale", "drift")
 
 
-class SpecError(ValueError):
-    """A campaign spec that cannot run; the message names the key and what was expected."""
+class SpecError(UsageError):
+    """A campaign spec that cannot run; the message names the key and what was expected.
+
+    A :class:`fmu_src.validation.UsageError` (a :class:`ValueError`): the
+    command line prints it as one line and exits with status 2.
+    """
 
 
 def _close(word: str, known: Sequence[str]) -> str:
@@ -193,6 +197,13 @@ class CampaignSpec:
         Controller parameter preset the values override.
     ramp_samples : tuple of int
         Ramp lengths tried for the linear-ramp baseline (samples).
+    ramp_max_delay : float
+        Upper bound of the ramp's motion budget (s): the budget is the
+        controller's largest motion delay in the run, at most this.
+    faults : tuple of str
+        Faults injected (a grid; empty: none).
+    fault_cycle : int
+        Cycle (1-based) of the fault.
     """
 
     path: Path
@@ -210,6 +221,7 @@ class CampaignSpec:
     plant: dict = field(default_factory=dict)
     controller_preset: str = "default"
     ramp_samples: tuple = (1, 10, 20, 30, 40, 50, 60)
+    ramp_max_delay: float = 0.1
     faults: tuple = ()
     fault_cycle: int = 3
 
@@ -321,6 +333,9 @@ def load_spec(path: Path | str) -> CampaignSpec:
         raise SpecError(f"[baseline] ramp_samples must be a non-empty list of integers >= 1, "
                         f"got {ramps!r}")
     ramps = tuple(sorted(set(ramps) | {1}))  # 1 = no ramp, always feasible
+    max_delay = _num("[baseline] max_delay", base.get("max_delay", 0.1), float)
+    if not max_delay >= 0:
+        raise SpecError(f"[baseline] max_delay must be >= 0 s, got {max_delay!r}")
 
     ctrl = dict(doc.get("controller", {}))
     preset = ctrl.pop("preset", "default")
@@ -362,7 +377,8 @@ def load_spec(path: Path | str) -> CampaignSpec:
         plant_fmu=c.get("plant_fmu", "CMMPlant.fmu"), cycles=cycles, seeds=tuple(seeds),
         plants=plants, family_seed=c.get("family_seed", 0), timeout=timeout,
         drift_step=drift_step, motion=motion, controller=controller, plant=plant,
-        controller_preset=preset, ramp_samples=ramps, faults=tuple(kinds),
+        controller_preset=preset, ramp_samples=ramps, ramp_max_delay=max_delay,
+        faults=tuple(kinds),
         fault_cycle=fault_cycle)
 
 
@@ -474,12 +490,15 @@ class RunSpec:
     labels : dict
         The values that vary over the campaign, by parameter name (the
         columns of the result rows).
+    swept : tuple of str
+        The labels that are grid values (the others are drawn or seeds).
     """
 
     id: str
     index: int
     config: dict
     labels: dict
+    swept: tuple = ()
 
 
 def run_id(config: Mapping[str, Any]) -> str:
@@ -488,14 +507,12 @@ def run_id(config: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-_INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
-
-
 def plant_parameters_check(values: Mapping[str, Any]) -> None:
-    """Check plant values with :class:`plant_models.PlantParameters` (names as in the FMU).
+    """Check plant FMU parameter values with :class:`plant_models.PlantParameters`.
 
-    Scalar fields by name, tuple fields as ``field[i]`` (1-based); names that
-    are not fields of the dataclass (FMU-only parameters) are left to the FMU.
+    Through :meth:`plant_models.PlantParameters.from_fmi` (FMI names, a
+    per-mode field as ``field[i]``): the plant's own cross-checks, e.g.
+    ``arm_length_retracted <= arm_length_extended``.
 
     Raises
     ------
@@ -504,22 +521,7 @@ def plant_parameters_check(values: Mapping[str, Any]) -> None:
     """
     from plant_models import PlantParameters
 
-    base = PlantParameters()
-    fields = {f.name for f in dataclasses.fields(PlantParameters)}
-    scal: dict[str, Any] = {}
-    tup: dict[str, list] = {}
-    for name, v in values.items():
-        m = _INDEXED.match(name)
-        if m and m.group(1) in fields and isinstance(getattr(base, m.group(1)), tuple):
-            f, i = m.group(1), int(m.group(2))
-            t = tup.setdefault(f, list(getattr(base, f)))
-            if not 1 <= i <= len(t):
-                raise ValueError(f"{name}: index must be in 1..{len(t)}, got {i}")
-            t[i - 1] = v
-        elif name in fields:
-            scal[name] = v
-    kw = {**scal, **{f: tuple(t) for f, t in tup.items()}}
-    dataclasses.replace(base, **kw)
+    PlantParameters.from_fmi(dict(values))
 
 
 def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariables,
@@ -672,6 +674,7 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                     "motion": mvals,
                     "cycles": spec.cycles,
                     "ramp_samples": list(spec.ramp_samples),
+                    "ramp_max_delay": spec.ramp_max_delay,
                     "timeout": spec.timeout,
                 }
                 if g_fault:
@@ -683,7 +686,8 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                 labels.update({n: v for (s, n, _), v in zip(grids, combo)})
                 labels.update(drawn)
                 labels.update({f"{n}_end": v for n, v in drift.items()})
-                runs.append(RunSpec(run_id(config), len(runs), config, labels))
+                runs.append(RunSpec(run_id(config), len(runs), config, labels,
+                                    tuple(n for _, n, _ in grids)))
     ids = [r.id for r in runs]
     if len(set(ids)) != len(ids):
         raise SpecError(f"{spec.path}: two runs have the same configuration (a repeated grid "
