@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -139,7 +140,11 @@ def main() -> None:
             for p in procs:
                 p.terminate()
             for p in procs:
-                p.wait(timeout=60)
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:  # a worker that lost its scheduler may linger
+                    p.kill()
+                    p.wait()
         wall = time.perf_counter() - t0
         runs = {row["run"]: row["wall_time"] for row in r.rows}
         cpu = sum(x.get("cpu_time", math.nan) for x in r.results.values())
