@@ -14,12 +14,32 @@ Written under ``results/ablation/``: ``ablation.csv`` (one row per step,
 arm preset and event: J without and with control, improvement,
 peak-to-peak, settling, motion delay), ``ablation.png`` (mean J improvement
 per step and arm) and ``summary.md``.
+
+The same steps and the leave-one-out set on the plant family, through the
+FMUs with the campaign runner (one ``[variants]`` entry per configuration,
+:func:`family_spec`; ``campaigns/ablation_family.toml`` is its 40-plant
+instance)::
+
+    python -m scenarios.ablation family [--plants 40] [--workers 2]
+
+writes ``results/ablation-family/``: the spec it ran, the campaign's folder
+(``campaign/``: ``results.csv``, ``summary.md``; an interrupted run resumes)
+and ``summary.md``, the p10 and median of J improvement against no control
+and against the feed-forward alone per step, cold and warm, with the commit
+the figures are for.  ``python -m scenarios.ablation spec`` prints the spec
+(to regenerate ``campaigns/ablation_family.toml`` after a change of
+:data:`STEPS` or of the family).
 """
 from __future__ import annotations
 
+import argparse
+import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -28,7 +48,9 @@ from scenarios.closed_loop import repeat_program
 from scenarios.metrics import EVENT_NAMES, compare_runs
 from scenarios.motion import MotionProgram
 
-__all__ = ["STEPS", "ablation_steps", "leave_one_out", "run"]
+__all__ = ["STEPS", "ablation_steps", "leave_one_out", "family_variants", "family_aliases",
+           "family_spec",
+           "family_summary", "run", "run_family", "main"]
 
 #: The project's additions, in the order they are added to the paper preset:
 #: (label, what it is, parameter values it sets).  Cumulative; after the last
@@ -115,6 +137,220 @@ def leave_one_out() -> list[tuple[str, Any]]:
         name = label.lstrip("+ ").split(" (= defaults)")[0]
         out.append((f"- {name}", PRESETS["default"].replace(**{k: paper[k] for k in values})))
     return out
+
+
+#: The family campaign the ablation's plants come from (its ``[plant]`` table is reused).
+FAMILY_SPEC = Path(__file__).resolve().parents[1] / "campaigns" / "family.toml"
+#: The committed 40-plant family ablation (:func:`family_spec` with the defaults).
+FAMILY_ABLATION_SPEC = FAMILY_SPEC.with_name("ablation_family.toml")
+
+
+def family_variants() -> list[tuple[str, str, dict[str, Any]]]:
+    """The ablation as campaign variants: the cumulative steps, then leave-one-out.
+
+    Returns
+    -------
+    list of (name, preset, overrides)
+        A cumulative step is the ``paper`` preset with the values of every
+        step up to it; a leave-one-out entry is the ``default`` preset with
+        that step's parameters at the paper preset's values.  A
+        leave-one-out entry equal to a cumulative step (``defaults`` is the
+        last step; the defaults without the last addition are the step
+        before it) is left out: :func:`family_aliases` names it.
+    """
+    return _family_configs()[0]
+
+
+def family_aliases() -> dict[str, str]:
+    """Leave-one-out entries left out of :func:`family_variants`: name -> the equal step."""
+    return _family_configs()[1]
+
+
+def _family_configs() -> tuple[list[tuple[str, str, dict[str, Any]]], dict[str, str]]:
+    from controller.parameters import PRESETS
+
+    steps = ablation_steps()  # the last step is the defaults (raises otherwise)
+    out: list[tuple[str, str, dict[str, Any]]] = []
+    acc: dict[str, Any] = {}
+    for label, _, values in STEPS:
+        acc.update(values)
+        out.append((label, "paper", dict(acc)))
+    seen = {p: label for label, _, p in steps}
+    paper = PRESETS["paper"].as_dict()
+    aliases = {}
+    for (label, params), (_, _, values) in zip(leave_one_out()[1:], STEPS[1:]):
+        if params in seen:
+            aliases[label] = seen[params]
+            continue
+        seen[params] = label
+        out.append((label, "default", {k: paper[k] for k in values}))
+    return out, aliases
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float, str)):
+        return json.dumps(v) if not isinstance(v, float) else repr(float(v))
+    raise TypeError(f"a variant value must be a bool, int, float or str, got {v!r}")
+
+
+def family_spec(plants: int = 40, family_seed: int = 0) -> str:
+    """The family ablation as a campaign spec (TOML text).
+
+    The plants of ``campaigns/family.toml`` (its ``[plant]`` table, verbatim:
+    the family's ranges), the Table 2 motion program twice (cycle 1 cold,
+    cycle 2 warm), plant noise seed 0, and one ``[variants]`` entry per
+    configuration of :func:`family_variants`.  No ramp baseline
+    (``ramp_samples = [1]``): the ablation compares the controller's
+    configurations, against no control and against their own feed-forward.
+
+    Parameters
+    ----------
+    plants : int
+        Plants of the family (indices 0 .. plants - 1), >= 1.
+    family_seed : int
+        The family seed (0: the tuning plants), >= 0.
+    """
+    if isinstance(plants, bool) or not isinstance(plants, int) or plants < 1:
+        raise ValueError(f"plants must be an integer >= 1, got {plants!r}")
+    if isinstance(family_seed, bool) or not isinstance(family_seed, int) or family_seed < 0:
+        raise ValueError(f"family_seed must be an integer >= 0, got {family_seed!r}")
+    text = FAMILY_SPEC.read_text()
+    plant = text[text.index("\n[plant]\n") + 1:].rstrip() + "\n"
+    variants = family_variants()
+    lines = [
+        "# The ablation on the plant family: from the paper preset to the defaults, one",
+        "# project addition at a time (cumulative, preset \"paper\"), then the defaults with",
+        "# one addition taken back to the paper's value (leave one out, preset \"default\").",
+        "# Generated by `python -m scenarios.ablation spec` from scenarios/ablation.py STEPS",
+        "# and the [plant] table of campaigns/family.toml: regenerate, do not edit.",
+        "#   python -m scenarios.ablation family --workers 2   (runs it, writes the table)",
+        "#   sac-fmu campaign campaigns/ablation_family.toml --workers 2",
+        "[campaign]",
+        'name = "ablation_family"',
+        f'description = "the ablation\'s {len(variants)} configurations on {plants} family plants, '
+        'cold and warm"',
+        'plant_fmu = "CMMPlant.fmu"',
+        "cycles = 2",
+        "seeds = [0]",
+        f"plants = {plants}",
+        f"family_seed = {family_seed}",
+        "timeout = 600",
+        "",
+        "[motion]",
+        "speed = 1.0",
+        "move = 1.5",
+        "rest = 1.5",
+        "lead = 0.25",
+        "",
+        "[baseline]",
+        "ramp_samples = [1]",
+        "",
+        "[controller]",
+        'preset = "default"',
+        "",
+        "[variants]",
+    ]
+    for name, preset, values in variants:
+        cells = [f"preset = {_toml_value(preset)}"]
+        cells += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        lines.append(f"{json.dumps(name)} = {{ {', '.join(cells)} }}")
+    return "\n".join(lines) + "\n\n" + plant
+
+
+def _commit(root: Path) -> str:
+    """``git describe``-like id of the checkout: the commit hash, ``-dirty`` if modified."""
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, check=True,
+                             capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, check=True, capture_output=True, text=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (not a git checkout)"
+    return rev + ("-dirty" if dirty.strip() else "")
+
+
+def family_summary(rows: Sequence[dict], plants: int, commit: str, elapsed: float | None = None
+                   ) -> str:
+    """Markdown: the family ablation's p10 and median per step, from campaign rows.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Rows of the family campaign (:func:`family_spec`), any status.
+    plants : int
+        Plants of the campaign.
+    commit : str
+        The commit the figures are for.
+    elapsed : float, optional
+        Wall time of the campaign (s).
+    """
+    from sac_fmu.campaign.report import variant_markdown
+
+    ok = [r for r in rows if r["status"] == "ok"]
+    failed = len({r["run"] for r in rows if r["status"] != "ok"})
+    names = [n for n, _, _ in family_variants()]
+    n_steps = len(STEPS)
+    lines = ["# Ablation on the plant family (FMUs, `sac-fmu campaign`)", "",
+             f"Commit {commit}. Family seed 0, plants 0-{plants - 1}; Table 2 motion program, "
+             "cycle 1 cold, cycle 2 warm; plant noise seed 0. J improvement per event (eq. 16, "
+             "256 samples) against no control and against the same controller FMU with "
+             "`enable_control` = false (its feed-forward alone, vs ff): p10 and median over "
+             f"the events of each configuration ({len(ok)} event rows, {failed} failed runs).",
+             ""]
+    if elapsed is not None:
+        lines[-2] += f" Campaign wall time {elapsed:.0f} s."
+    lines += ["## From the paper preset to the defaults (cumulative)", "",
+              *variant_markdown(ok, names[:n_steps]), "",
+              "## Leave one out: the defaults without one addition", "",
+              *variant_markdown(ok, names[n_steps:]), ""]
+    lines += [f"`{a}` is the same configuration as `{b}` (not run twice)."
+              for a, b in family_aliases().items()]
+    return "\n".join(lines) + "\n"
+
+
+def run_family(dist: Path = Path("dist"), out: Path = Path("results/ablation-family"),
+               plants: int = 40, workers: int | None = 2, scheduler: str | None = None,
+               stream=sys.stderr) -> str:
+    """Run the family ablation through the FMUs (campaign runner) and write its table.
+
+    Writes ``out/ablation_family.toml`` (:func:`family_spec`), the campaign
+    under ``out/campaign/`` (resumed if present) and ``out/summary.md``
+    (:func:`family_summary`).
+
+    Parameters
+    ----------
+    dist : Path
+        Folder of the built FMUs.
+    out : Path
+        Output folder.
+    plants : int
+        Plants of the family (seed 0, indices 0 .. plants - 1).
+    workers : int or None
+        LocalCluster workers (0: in this process; None: one per core).
+    scheduler : str, optional
+        Address of a running Dask scheduler instead of a LocalCluster.
+    stream : text stream or None
+        Progress lines.
+
+    Returns
+    -------
+    str
+        The Markdown summary.
+    """
+    from sac_fmu.campaign import run_campaign
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = out / "ablation_family.toml"
+    spec.write_text(family_spec(plants))
+    res = run_campaign(spec, out / "campaign", dist, scheduler=scheduler, workers=workers,
+                       stream=stream)
+    summary = family_summary(res.rows, plants, _commit(Path(__file__).resolve().parents[1]),
+                             res.elapsed)
+    (out / "summary.md").write_text(summary)
+    return summary
 
 
 def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: bool = False,
@@ -230,3 +466,36 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
     summary = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(summary)
     return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m scenarios.ablation {family, spec}``: the ablation on the plant family."""
+    ap = argparse.ArgumentParser(prog="python -m scenarios.ablation",
+                                 description="The ablation on the plant family (campaign runner).")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    f = sub.add_parser("family", help="run the family ablation and write its table")
+    f.add_argument("--plants", type=int, default=40)
+    f.add_argument("--workers", type=int, default=2, help="LocalCluster workers (0: in process)")
+    f.add_argument("--scheduler", default=None, help="a running Dask scheduler, tcp://HOST:PORT")
+    f.add_argument("--dist", default="dist")
+    f.add_argument("--out", default="results/ablation-family")
+    s = sub.add_parser("spec", help="print the family ablation's campaign spec")
+    s.add_argument("--plants", type=int, default=40)
+    args = ap.parse_args(argv)
+    if args.plants < 1:
+        ap.error(f"--plants must be >= 1, got {args.plants}")
+    if args.cmd == "spec":
+        sys.stdout.write(family_spec(args.plants))
+        return 0
+    if args.workers < 0:
+        ap.error(f"--workers must be >= 0, got {args.workers}")
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    print(run_family(Path(args.dist), Path(args.out), args.plants, args.workers,
+                     args.scheduler))
+    print(f"results written to {args.out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

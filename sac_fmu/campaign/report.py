@@ -20,7 +20,7 @@ from .runner import METRIC_COLUMNS
 from .spec import RunSpec
 
 __all__ = ["result_rows", "write_csv", "write_parquet", "distribution", "write_summary",
-           "QUANTILES"]
+           "variant_table", "variant_markdown", "VARIANT_HEADER", "QUANTILES"]
 
 #: Quantiles of the summary's distribution table (besides the minimum).
 QUANTILES: tuple[float, ...] = (0.05, 0.10, 0.50)
@@ -192,6 +192,7 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
                           f"`{reproduce_command(spec_path, r['run'], dist)}`"])
         lines += _md(["run", "event", "improvement", "vs ff", "ramp", "parameters", "reproduce"],
                      wrows)
+    lines += _variant_section(ok, runs)
     lines += _grid_section(ok, runs)
     lines += _fault_section(ok)
     if failed:
@@ -214,6 +215,8 @@ def _grid_section(ok: Sequence[dict], runs: Sequence[RunSpec]) -> list[str]:
         return []
     out: list[str] = []
     for col in runs[0].swept:
+        if col == "variant":
+            continue  # its own section
         values = list(dict.fromkeys(r.labels[col] for r in runs))
         if len(values) < 2:
             continue
@@ -233,6 +236,67 @@ def _grid_section(ok: Sequence[dict], runs: Sequence[RunSpec]) -> list[str]:
         out += _md(["value", "events", "mean", "min", "p10", "median", "max delay (ms)"], tab)
         out.append("")
     return out
+
+
+def variant_table(rows: Sequence[dict], variants: Sequence[str]) -> list[list]:
+    """Per variant and cycle phase: J improvement p10 / median against none and the feed-forward.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Result rows (``status`` ok) with a ``variant`` column.
+    variants : sequence of str
+        The variants, in table order.
+
+    Returns
+    -------
+    list of list
+        One row per variant: name, runs, then for ``cold`` and ``warm`` the
+        p10 and median of ``improvement`` (with control against none) and
+        of ``improvement_vs_ff`` (against the same FMU's feed-forward alone)
+        as fractions, then the largest motion delay (s) and the events worse
+        than -2% against no control.
+    """
+    out = []
+    for v in variants:
+        sel = [r for r in rows if r.get("variant") == v]
+        cells: list = [v, len({r["run"] for r in sel})]
+        for phase in ("cold", "warm"):
+            ph = [r for r in sel if r["phase"] == phase]
+            for key in ("improvement", "improvement_vs_ff"):
+                d = distribution(r[key] for r in ph)
+                cells += [d["p10"], d["p50"]]
+        md = [r["motion_delay"] for r in sel if np.isfinite(r["motion_delay"])]
+        cells += [max(md) if md else math.nan,
+                  sum(1 for r in sel if np.isfinite(r["improvement"]) and r["improvement"] < -0.02)]
+        out.append(cells)
+    return out
+
+
+#: Header of :func:`variant_table` as Markdown columns.
+VARIANT_HEADER = ("variant", "runs", "cold p10", "cold median", "cold vs ff p10",
+                  "cold vs ff median", "warm p10", "warm median", "warm vs ff p10",
+                  "warm vs ff median", "max delay (ms)", "events < -2%")
+
+
+def variant_markdown(rows: Sequence[dict], variants: Sequence[str]) -> list[str]:
+    """:func:`variant_table` as Markdown lines (percentages, delay in ms)."""
+    tab = []
+    for r in variant_table(rows, variants):
+        tab.append([r[0], r[1], *(_pct(x) for x in r[2:10]),
+                    "n/a" if not np.isfinite(r[10]) else f"{1e3 * r[10]:.1f}", r[11]])
+    return _md(VARIANT_HEADER, tab)
+
+
+def _variant_section(ok: Sequence[dict], runs: Sequence[RunSpec]) -> list[str]:
+    """The variants side by side (specs with ``[variants]``)."""
+    if not ok or not runs or "variant" not in runs[0].labels:
+        return []
+    variants = list(dict.fromkeys(r.labels["variant"] for r in runs))
+    return ["", "## By variant", "",
+            "J improvement over the events of each variant's runs: p10 and median against no "
+            "control, and against the same controller FMU's feed-forward alone (vs ff).", "",
+            *variant_markdown(ok, variants), ""]
 
 
 def _fault_section(ok: Sequence[dict]) -> list[str]:

@@ -1,8 +1,9 @@
 """Campaign specifications: reading, validation against the FMUs, expansion into runs.
 
 A campaign spec is a TOML file (read with :mod:`tomllib`) with the tables
-``[campaign]``, ``[motion]``, ``[baseline]``, ``[controller]`` and
-``[plant]`` (``docs/campaigns.md`` describes every key).  In ``[motion]``,
+``[campaign]``, ``[motion]``, ``[baseline]``, ``[controller]``, ``[plant]``
+and optionally ``[fault]`` and ``[variants]`` (``docs/campaigns.md``
+describes every key).  In ``[motion]``,
 ``[controller]`` and ``[plant]`` a value is
 
 * a scalar: fixed for every run;
@@ -16,6 +17,14 @@ right after the value it drifts).  ``uniform`` is ``rng.uniform(low, high)``,
 ``log-uniform`` is ``exp(rng.uniform(log low, log high))``, ``choice`` is
 ``values[rng.integers(len(values))]``; ``scale = "default"`` multiplies the
 draw by the FMU's start value of the parameter.
+
+``[variants]`` names controller configurations compared on the same plants:
+each entry ``"NAME" = { preset = "paper", forgetting = 0.998, ... }`` is a
+table of controller parameter overrides (scalars; ``preset`` optional, the
+``[controller]`` preset by default) applied over the ``[controller]`` values,
+and gives one run set per variant: every plant, grid point and seed runs
+once per variant, and the rows carry the variant's name in the column
+``variant``.  Two variants that resolve to the same parameters are refused.
 
 Nothing runs before the whole spec has been checked: every section and key
 is known (a typo is named, with the closest known key), every parameter is a
@@ -42,7 +51,7 @@ import numpy as np
 
 from fmu_src.validation import UsageError
 
-__all__ = ["SpecError", "Distribution", "CampaignSpec", "FmuVariables", "RunSpec", "load_spec",
+__all__ = ["SpecError", "Distribution", "Variant", "CampaignSpec", "FmuVariables", "RunSpec", "load_spec",
            "read_fmu_variables", "expand_runs", "file_digest", "run_id", "DISTRIBUTIONS"]
 
 #: Distribution names accepted in ``[plant]`` tables.
@@ -53,7 +62,7 @@ _CAMPAIGN_KEYS = {"name": str, "description": str, "plant_fmu": str, "cycles": i
                   "drift_step": float, "kind": str}
 _MOTION_KEYS = ("speed", "move", "rest", "lead")
 _BASELINE_KEYS = ("ramp_samples", "max_delay")
-_SECTIONS = ("campaign", "motion", "baseline", "controller", "plant", "fault")
+_SECTIONS = ("campaign", "motion", "baseline", "controller", "plant", "fault", "variants")
 _FAULT_KEYS = ("kind", "cycle")
 #: Faults a campaign can inject (:func:`scenarios.faults.faults_for`, timed on
 #: start(+X) of the fault cycle).
@@ -204,6 +213,9 @@ class CampaignSpec:
         Faults injected (a grid; empty: none).
     fault_cycle : int
         Cycle (1-based) of the fault.
+    variants : tuple of Variant
+        Controller configurations run on the same plants (empty: one, the
+        ``[controller]`` table's).
     """
 
     path: Path
@@ -224,6 +236,49 @@ class CampaignSpec:
     ramp_max_delay: float = 0.1
     faults: tuple = ()
     fault_cycle: int = 3
+    variants: tuple = ()
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One entry of ``[variants]``: a named set of controller parameter overrides.
+
+    Attributes
+    ----------
+    name : str
+        The variant's name (the ``variant`` column of the rows).
+    preset : str or None
+        Controller preset the overrides start from (None: the ``[controller]`` preset).
+    values : dict
+        Controller parameter name to a scalar, applied over ``[controller]``.
+    """
+
+    name: str
+    preset: str | None
+    values: dict
+
+
+def _parse_variants(table: Mapping[str, Any]) -> tuple[Variant, ...]:
+    out = []
+    for name, v in table.items():
+        where = f"[variants] {name!r}"
+        if not name.strip():
+            raise SpecError(f"[variants]: a variant name must not be empty, got {name!r}")
+        if not isinstance(v, Mapping):
+            raise SpecError(f"{where} must be a table of controller parameter overrides "
+                            f"{{preset = ..., NAME = value}}, got {v!r}")
+        values = dict(v)
+        preset = values.pop("preset", None)
+        if preset is not None and not isinstance(preset, str):
+            raise SpecError(f"{where} preset must be a preset name (a string), got {preset!r}")
+        for k, x in values.items():
+            if isinstance(x, (list, dict)):
+                raise SpecError(f"{where} {k}: a variant's values are scalars (a grid goes in "
+                                f"[controller]), got {x!r}")
+        out.append(Variant(name, preset, values))
+    if not out:
+        raise SpecError("[variants] is empty: give at least one variant, or leave the table out")
+    return tuple(out)
 
 
 def _num(where: str, v: Any, kind: type) -> Any:
@@ -365,6 +420,7 @@ def load_spec(path: Path | str) -> CampaignSpec:
     if fault and not (isinstance(fault_cycle, int) and 1 <= fault_cycle < cycles):
         raise SpecError(f"[fault] cycle must be an integer in [1, cycles - 1] = [1, {cycles - 1}]"
                         f" (a cycle after the fault is measured), got {fault_cycle!r}")
+    variants = _parse_variants(doc["variants"]) if "variants" in doc else ()
     has_random = any(isinstance(v, Distribution) for v in plant.values())
     plants = c.get("plants", 1)
     if plants < 1:
@@ -379,7 +435,7 @@ def load_spec(path: Path | str) -> CampaignSpec:
         drift_step=drift_step, motion=motion, controller=controller, plant=plant,
         controller_preset=preset, ramp_samples=ramps, ramp_max_delay=max_delay,
         faults=tuple(kinds),
-        fault_cycle=fault_cycle)
+        fault_cycle=fault_cycle, variants=variants)
 
 
 # ------------------------------------------------------------------ FMU variables
@@ -540,7 +596,7 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
     Returns
     -------
     list of RunSpec
-        In campaign order: plant index, then the grids (plant, motion,
+        In campaign order: variant, plant index, then the grids (plant, motion,
         controller, in spec order), then seeds.
 
     Raises
@@ -606,6 +662,12 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
         ControllerParameters.preset(spec.controller_preset)
     except (KeyError, ValueError) as exc:
         raise SpecError(f"[controller] preset: {exc}") from None
+    for var in spec.variants or ():
+        if var.preset is not None:
+            try:
+                ControllerParameters.preset(var.preset)
+            except (KeyError, ValueError) as exc:
+                raise SpecError(f"[variants] {var.name!r} preset: {exc}") from None
 
     # --- column names must not collide
     if spec.faults:
@@ -620,9 +682,28 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
     plant_file = plant.path.name
     fmus = {"plant": {"file": plant_file, "sha256": plant.digest},
             "controller": {"file": controller.path.name, "sha256": controller.digest}}
-    runs: list[RunSpec] = []
-    grid_values = [g[2] for g in grids]
-    ctrl_cache: dict[str, dict] = {}
+    # --- variants: overrides checked against the controller FMU
+    ctrl_grids = {n for s, n, _ in grids if s == "controller"}
+    variants: list[tuple[str | None, str, dict]] = []
+    for var in spec.variants or ():
+        vals = {}
+        for name, v in var.values.items():
+            where = f"[variants] {var.name!r} {name}"
+            if name not in SPEC_BY_NAME:
+                raise SpecError(f"{where}: unknown controller parameter {name!r}"
+                                f"{_close(name, list(SPEC_BY_NAME))}")
+            if name in ctrl_grids:
+                raise SpecError(f"{where}: also a grid in [controller]; a variant overrides "
+                                "fixed values only")
+            vals[name] = _check_fmu_value(where, _lookup(where, name, controller), v)
+        variants.append((var.name, var.preset or spec.controller_preset, vals))
+    if not variants:
+        variants = [(None, spec.controller_preset, {})]
+    if "variant" in labels_seen:
+        raise SpecError(f"[{labels_seen['variant']}] variant: the name of the variants' column")
+
+    # --- plants: one generator per plant index, drawn in spec order
+    draws = []
     for p_index in range(spec.plants):
         rng = np.random.default_rng([spec.family_seed, p_index])
         drawn: dict[str, Any] = {}
@@ -638,56 +719,76 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                 lo = -math.inf if var.min is None else var.min
                 hi = math.inf if var.max is None else var.max
                 drift[name] = float(min(max(x + d, lo), hi))
-        for combo in itertools.product(*grid_values):
-            g_plant = {n: v for (s, n, _), v in zip(grids, combo) if s == "plant"}
-            g_motion = {n: v for (s, n, _), v in zip(grids, combo) if s == "motion"}
-            g_ctrl = {n: v for (s, n, _), v in zip(grids, combo) if s == "controller"}
-            pvals = {**fixed_plant, **g_plant, **drawn}
-            try:
-                plant_parameters_check(pvals)
-            except ValueError as exc:
-                raise SpecError(f"[plant] plant {p_index} {g_plant or ''}: {exc}") from None
-            key = json.dumps({**ctrl_fixed, **g_ctrl}, sort_keys=True)
-            if key not in ctrl_cache:
-                try:
-                    cp = ControllerParameters.preset(spec.controller_preset,
-                                                     **{**ctrl_fixed, **g_ctrl})
-                except (KeyError, ValueError, TypeError) as exc:
-                    raise SpecError(f"[controller] {g_ctrl or ctrl_fixed}: {exc}") from None
-                cvals = cp.as_dict()
-                if controller_capacity is not None and int(cvals["n_max"]) > controller_capacity:
-                    raise SpecError(f"[controller] n_max = {cvals['n_max']} exceeds the "
-                                    f"capacity {controller_capacity} of {controller.path.name}: "
-                                    f"rebuild with `sac-fmu build --n-max {cvals['n_max']}`")
-                ctrl_cache[key] = {k: (v if isinstance(v, (bool, int, float, str)) else float(v))
-                                   for k, v in cvals.items()}
-            cvals = ctrl_cache[key]
-            mvals = {**motion_fixed, **g_motion}
-            g_fault = [v for (s, n, _), v in zip(grids, combo) if s == "fault"]
-            for seed in spec.seeds:
-                config = {
-                    "fmus": fmus,
-                    "plant": {**pvals, "seed": int(seed)},
-                    "drift": drift,
-                    "drift_step": spec.drift_step,
-                    "controller": cvals,
-                    "motion": mvals,
-                    "cycles": spec.cycles,
-                    "ramp_samples": list(spec.ramp_samples),
-                    "ramp_max_delay": spec.ramp_max_delay,
-                    "timeout": spec.timeout,
-                }
-                if g_fault:
-                    config["fault"] = {"name": g_fault[0], "cycle": spec.fault_cycle}
-                labels: dict[str, Any] = {}
-                if spec.plants > 1:
-                    labels["plant_index"] = p_index
-                labels["seed"] = int(seed)
-                labels.update({n: v for (s, n, _), v in zip(grids, combo)})
-                labels.update(drawn)
-                labels.update({f"{n}_end": v for n, v in drift.items()})
-                runs.append(RunSpec(run_id(config), len(runs), config, labels,
-                                    tuple(n for _, n, _ in grids)))
+        draws.append((drawn, drift))
+
+    runs: list[RunSpec] = []
+    grid_values = [g[2] for g in grids]
+    ctrl_cache: dict[str, dict] = {}
+    resolved: dict[str, str] = {}  # controller values (JSON) -> variant that gave them
+    for v_name, v_preset, v_values in variants:
+        for p_index, (drawn, drift) in enumerate(draws):
+            for combo in itertools.product(*grid_values):
+                g_plant = {n: v for (s, n, _), v in zip(grids, combo) if s == "plant"}
+                g_motion = {n: v for (s, n, _), v in zip(grids, combo) if s == "motion"}
+                g_ctrl = {n: v for (s, n, _), v in zip(grids, combo) if s == "controller"}
+                pvals = {**fixed_plant, **g_plant, **drawn}
+                if v_name is None or v_name == variants[0][0]:
+                    try:
+                        plant_parameters_check(pvals)
+                    except ValueError as exc:
+                        raise SpecError(f"[plant] plant {p_index} {g_plant or ''}: "
+                                        f"{exc}") from None
+                overrides = {**ctrl_fixed, **g_ctrl, **v_values}
+                key = json.dumps([v_name, v_preset, overrides], sort_keys=True)
+                if key not in ctrl_cache:
+                    where = "[controller]" if v_name is None else f"[variants] {v_name!r}"
+                    try:
+                        cp = ControllerParameters.preset(v_preset, **overrides)
+                    except (KeyError, ValueError, TypeError) as exc:
+                        raise SpecError(f"{where} {g_ctrl or overrides}: {exc}") from None
+                    cvals = cp.as_dict()
+                    if (controller_capacity is not None
+                            and int(cvals["n_max"]) > controller_capacity):
+                        raise SpecError(f"{where} n_max = {cvals['n_max']} exceeds the capacity "
+                                        f"{controller_capacity} of {controller.path.name}: "
+                                        f"rebuild with `sac-fmu build --n-max {cvals['n_max']}`")
+                    cvals = {k: (v if isinstance(v, (bool, int, float, str)) else float(v))
+                             for k, v in cvals.items()}
+                    ident = json.dumps([cvals, g_ctrl], sort_keys=True)
+                    if v_name is not None and resolved.setdefault(ident, v_name) != v_name:
+                        raise SpecError(f"[variants] {v_name!r} and {resolved[ident]!r} give the "
+                                        "same controller parameters: the same runs twice")
+                    ctrl_cache[key] = cvals
+                cvals = ctrl_cache[key]
+                mvals = {**motion_fixed, **g_motion}
+                g_fault = [v for (s, n, _), v in zip(grids, combo) if s == "fault"]
+                for seed in spec.seeds:
+                    config = {
+                        "fmus": fmus,
+                        "plant": {**pvals, "seed": int(seed)},
+                        "drift": drift,
+                        "drift_step": spec.drift_step,
+                        "controller": cvals,
+                        "motion": mvals,
+                        "cycles": spec.cycles,
+                        "ramp_samples": list(spec.ramp_samples),
+                        "ramp_max_delay": spec.ramp_max_delay,
+                        "timeout": spec.timeout,
+                    }
+                    if g_fault:
+                        config["fault"] = {"name": g_fault[0], "cycle": spec.fault_cycle}
+                    labels: dict[str, Any] = {}
+                    if v_name is not None:
+                        labels["variant"] = v_name
+                    if spec.plants > 1:
+                        labels["plant_index"] = p_index
+                    labels["seed"] = int(seed)
+                    labels.update({n: v for (s, n, _), v in zip(grids, combo)})
+                    labels.update(drawn)
+                    labels.update({f"{n}_end": v for n, v in drift.items()})
+                    swept = (("variant",) if v_name is not None else ()) + tuple(
+                        n for _, n, _ in grids)
+                    runs.append(RunSpec(run_id(config), len(runs), config, labels, swept))
     ids = [r.id for r in runs]
     if len(set(ids)) != len(ids):
         raise SpecError(f"{spec.path}: two runs have the same configuration (a repeated grid "
