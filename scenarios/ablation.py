@@ -195,7 +195,8 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"a variant value must be a bool, int, float or str, got {v!r}")
 
 
-def family_spec(plants: int = 40, family_seed: int = 0) -> str:
+def family_spec(plants: int = 40, family_seed: int = 0,
+                only: Sequence[str] | None = None) -> str:
     """The family ablation as a campaign spec (TOML text).
 
     The plants of ``campaigns/family.toml`` (its ``[plant]`` table, verbatim:
@@ -211,6 +212,11 @@ def family_spec(plants: int = 40, family_seed: int = 0) -> str:
         Plants of the family (indices 0 .. plants - 1), >= 1.
     family_seed : int
         The family seed (0: the tuning plants), >= 0.
+    only : sequence of str, optional
+        Run only these configurations (names of :func:`family_variants`), in
+        this order (the campaign's run order): a subset run first; the full
+        spec resumes it (a run's id does not depend on the variant's name or
+        on the other variants).
     """
     if isinstance(plants, bool) or not isinstance(plants, int) or plants < 1:
         raise ValueError(f"plants must be an integer >= 1, got {plants!r}")
@@ -219,6 +225,14 @@ def family_spec(plants: int = 40, family_seed: int = 0) -> str:
     text = FAMILY_SPEC.read_text()
     plant = text[text.index("\n[plant]\n") + 1:].rstrip() + "\n"
     variants = family_variants()
+    if only is not None:
+        names = [n for n, _, _ in variants]
+        bad = [n for n in only if n not in names]
+        if bad:
+            raise ValueError(f"unknown ablation configuration(s) {bad}; expected names of "
+                             f"{names}")
+        by = {v[0]: v for v in variants}
+        variants = [by[n] for n in dict.fromkeys(only)]  # in the order asked (run order)
     lines = [
         "# The ablation on the plant family: from the paper preset to the defaults, one",
         "# project addition at a time (cumulative, preset \"paper\"), then the defaults with",
@@ -301,10 +315,15 @@ def family_summary(rows: Sequence[dict], plants: int, commit: str, elapsed: floa
              ""]
     if elapsed is not None:
         lines[-2] += f" Campaign wall time {elapsed:.0f} s."
+    done = {r["variant"] for r in ok}
+    missing = [n for n in names if n not in done]
     lines += ["## From the paper preset to the defaults (cumulative)", "",
-              *variant_markdown(ok, names[:n_steps]), "",
+              *variant_markdown(ok, [n for n in names[:n_steps] if n in done]), "",
               "## Leave one out: the defaults without one addition", "",
-              *variant_markdown(ok, names[n_steps:]), ""]
+              *variant_markdown(ok, [n for n in names[n_steps:] if n in done]), ""]
+    if missing:
+        lines += ["Not run yet (the same command without `--only` runs them, resuming the "
+                  "others): " + ", ".join(f"`{n}`" for n in missing) + ".", ""]
     lines += [f"`{a}` is the same configuration as `{b}` (not run twice)."
               for a, b in family_aliases().items()]
     return "\n".join(lines) + "\n"
@@ -312,7 +331,7 @@ def family_summary(rows: Sequence[dict], plants: int, commit: str, elapsed: floa
 
 def run_family(dist: Path = Path("dist"), out: Path = Path("results/ablation-family"),
                plants: int = 40, workers: int | None = 2, scheduler: str | None = None,
-               stream=sys.stderr) -> str:
+               stream=sys.stderr, only: Sequence[str] | None = None) -> str:
     """Run the family ablation through the FMUs (campaign runner) and write its table.
 
     Writes ``out/ablation_family.toml`` (:func:`family_spec`), the campaign
@@ -333,21 +352,32 @@ def run_family(dist: Path = Path("dist"), out: Path = Path("results/ablation-fam
         Address of a running Dask scheduler instead of a LocalCluster.
     stream : text stream or None
         Progress lines.
+    only : sequence of str, optional
+        Run only these configurations (:func:`family_spec`); the summary has
+        every configuration found in the campaign folder.
 
     Returns
     -------
     str
         The Markdown summary.
     """
-    from sac_fmu.campaign import run_campaign
+    from sac_fmu.campaign import prepare, run_campaign
+    from sac_fmu.campaign.engine import ResultStore
+    from sac_fmu.campaign.report import result_rows
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     spec = out / "ablation_family.toml"
     spec.write_text(family_spec(plants))
-    res = run_campaign(spec, out / "campaign", dist, scheduler=scheduler, workers=workers,
+    run_spec = spec
+    if only is not None:
+        run_spec = out / "ablation_family_only.toml"
+        run_spec.write_text(family_spec(plants, only=only))
+    res = run_campaign(run_spec, out / "campaign", dist, scheduler=scheduler, workers=workers,
                        stream=stream)
-    summary = family_summary(res.rows, plants, _commit(Path(__file__).resolve().parents[1]),
+    _, runs, _ = prepare(spec, dist)
+    rows = result_rows(runs, ResultStore(out / "campaign" / "runs.jsonl").results)
+    summary = family_summary(rows, plants, _commit(Path(__file__).resolve().parents[1]),
                              res.elapsed)
     (out / "summary.md").write_text(summary)
     return summary
@@ -479,6 +509,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     f.add_argument("--scheduler", default=None, help="a running Dask scheduler, tcp://HOST:PORT")
     f.add_argument("--dist", default="dist")
     f.add_argument("--out", default="results/ablation-family")
+    f.add_argument("--only", action="append", default=None, metavar="NAME",
+                   help="run only this configuration (repeatable; e.g. 'paper')")
     s = sub.add_parser("spec", help="print the family ablation's campaign spec")
     s.add_argument("--plants", type=int, default=40)
     args = ap.parse_args(argv)
@@ -491,8 +523,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"--workers must be >= 0, got {args.workers}")
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    print(run_family(Path(args.dist), Path(args.out), args.plants, args.workers,
-                     args.scheduler))
+    try:
+        summary = run_family(Path(args.dist), Path(args.out), args.plants, args.workers,
+                             args.scheduler, only=args.only)
+    except ValueError as exc:
+        print(f"python -m scenarios.ablation: {exc}", file=sys.stderr)
+        return 2
+    print(summary)
     print(f"results written to {args.out}/")
     return 0
 
