@@ -132,6 +132,105 @@ def test_cli_refuses_a_bad_spec_with_exit_status_2(sac_dist, tmp_path, capsys):
     assert "'filter_cutof'" in err and "did you mean 'filter_cutoff'" in err
 
 
+# ------------------------------------------------------------------ variants
+
+VARIANTS = """
+[variants]
+"paper" = { preset = "paper" }
+"slow forgetting" = { forgetting = 0.995, horizon = 12 }
+"""
+
+
+def test_variants_give_one_run_set_each_with_the_presets_values(sac_dist, tmp_path):
+    from controller import ControllerParameters
+
+    spec, runs, _ = prepare(_spec(tmp_path, plants=2, seeds=(0, 1), extra=VARIANTS), sac_dist)
+    assert len(runs) == 2 * 2 * 2
+    assert [r.labels["variant"] for r in runs] == ["paper"] * 4 + ["slow forgetting"] * 4
+    assert all(r.swept[0] == "variant" for r in runs)
+    plain = prepare(_spec(tmp_path, "plain.toml", plants=2, seeds=(0, 1)), sac_dist)[1]
+    ref = {"paper": ControllerParameters.preset("paper").as_dict(),
+           "slow forgetting": ControllerParameters.preset("default", forgetting=0.995,
+                                                          horizon=12).as_dict()}
+    for i, r in enumerate(runs):
+        # the same plants, seeds and motion as without variants; only the controller differs
+        other = plain[i % 4]
+        assert {k: v for k, v in r.config.items() if k != "controller"} == \
+            {k: v for k, v in other.config.items() if k != "controller"}
+        assert r.labels == {"variant": r.labels["variant"], **other.labels}
+        assert r.config["controller"] == pytest.approx(ref[r.labels["variant"]])
+    assert len({r.id for r in runs}) == 8
+
+
+def test_a_variant_runs_as_the_same_controller_table_would(sac_dist, tmp_path):
+    spec = _spec(tmp_path, plants=1, extra=VARIANTS)
+    res = run_campaign(spec, tmp_path / "v", sac_dist, workers=0, stream=None, plots=False)
+    assert res.total == 2 and res.failed == 0
+    ref_spec = _spec(tmp_path, "ref.toml", plants=1).read_text().replace(
+        '[controller]\npreset = "default"', '[controller]\npreset = "default"\n'
+        'forgetting = 0.995\nhorizon = 12')
+    (tmp_path / "ref.toml").write_text(ref_spec)
+    ref = run_campaign(tmp_path / "ref.toml", tmp_path / "r", sac_dist, workers=0, stream=None,
+                       plots=False)
+    mine = [{k: v for k, v in r.items() if k != "variant"} for r in res.rows
+            if r["variant"] == "slow forgetting"]
+    assert _strip(mine) == _strip(ref.rows)
+    assert [r["variant"] for r in _csv(tmp_path / "v" / "results.csv")] == \
+        ["paper"] * 4 + ["slow forgetting"] * 4
+    assert "## By variant" in res.summary and "| slow forgetting | 1 |" in res.summary
+
+
+@pytest.mark.parametrize("variants, needle", [
+    ('"a" = { forgeting = 0.99 }\n', "'forgeting' (did you mean 'forgetting'?)"),
+    ('"a" = { forgetting = [0.99, 0.995] }\n', "a variant's values are scalars"),
+    ('"a" = { forgetting = 1.5 }\n', "forgetting"),
+    ('"a" = { preset = "papr" }\n', "[variants] 'a' preset"),
+    ('"a" = 0.99\n', "must be a table of controller parameter overrides"),
+    ('"a" = { forgetting = 0.99 }\n"b" = { forgetting = 0.99 }\n', "give the same controller"),
+    ('"a" = { }\n"b" = { preset = "default" }\n', "'b' and 'a' give the same"),
+    ('"a" = { horizon = 12 }\n', "also a grid in [controller]"),
+    ('', "[variants] is empty"),
+])
+def test_bad_variants_are_refused_naming_them(sac_dist, tmp_path, variants, needle):
+    spec = _spec(tmp_path, extra="[variants]\n" + variants)
+    spec.write_text(spec.read_text().replace('[controller]\npreset = "default"',
+                                             '[controller]\npreset = "default"\n'
+                                             'horizon = [10, 20]'))
+    out = tmp_path / "out"
+    with pytest.raises(SpecError) as err:
+        run_campaign(spec, out, sac_dist, workers=0, stream=None)
+    assert needle in str(err.value)
+    assert not out.exists()
+
+
+def test_variant_table_quantiles_against_numpy():
+    from sac_fmu.campaign.report import variant_table
+
+    rng = np.random.default_rng(5)
+    rows = []
+    for v in ("a", "b"):
+        for run in range(7):
+            for phase in ("cold", "warm"):
+                for e in range(4):
+                    rows.append({"variant": v, "run": f"{v}{run}", "phase": phase,
+                                 "improvement": float(rng.normal()),
+                                 "improvement_vs_ff": float(rng.normal()),
+                                 "motion_delay": float(rng.uniform(0, 0.1))})
+    rows[3]["improvement"] = math.nan  # not counted
+    tab = variant_table(rows, ["b", "a"])
+    assert [t[0] for t in tab] == ["b", "a"] and tab[0][1] == 7
+    for t, v in zip(tab, ("b", "a")):
+        cells = []
+        for phase in ("cold", "warm"):
+            for key in ("improvement", "improvement_vs_ff"):
+                x = [r[key] for r in rows if r["variant"] == v and r["phase"] == phase
+                     and np.isfinite(r[key])]
+                cells += [np.percentile(x, 10), np.percentile(x, 50)]
+        assert t[2:10] == pytest.approx(cells, rel=1e-12)
+        assert t[10] == max(r["motion_delay"] for r in rows if r["variant"] == v)
+        assert t[11] == sum(1 for r in rows if r["variant"] == v and r["improvement"] < -0.02)
+
+
 # ------------------------------------------------------------------ a run against references
 
 def test_ramp_reference_against_convolution():
@@ -194,6 +293,13 @@ def test_in_process_and_two_worker_local_cluster_give_identical_rows(sac_dist, t
         dask = run_campaign(spec, tmp_path / "dask", sac_dist, client=client, stream=None,
                             plots=False)
         assert len(client.scheduler_info()["workers"]) == 2
+        # every worker imported the run's modules when the campaign registered its plugin
+        from sac_fmu.campaign.engine import RUN_MODULES
+
+        warm = client.run(lambda dask_worker: (getattr(dask_worker, "sac_fmu_warm_up", None),
+                                               sorted(set(RUN_MODULES) & set(sys.modules))))
+        assert all(t is not None and t > 0 and m == sorted(RUN_MODULES)
+                   for t, m in warm.values()), warm
     assert serial.total == dask.total == 4 and dask.executed == 4
     assert len(serial.rows) == 16
     assert _strip(serial.rows) == _strip(dask.rows)

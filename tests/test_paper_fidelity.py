@@ -8,6 +8,8 @@ indications, the batch information matrix, and the documented reset value.
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from scipy import signal
@@ -300,6 +302,34 @@ def test_ablation_steps_go_from_the_paper_preset_to_the_defaults():
     for (label, p), (_, _, values) in zip(leave_one_out()[1:], STEPS[1:]):
         diff = {k for k, v in p.as_dict().items() if v != PRESETS["default"].as_dict()[k]}
         assert diff <= set(values) and diff, label
+
+
+def test_family_ablation_spec_is_the_steps_and_is_committed(sac_dist):
+    """The family spec's variants expand to the ablation's configurations (by the campaign's
+    own expansion), and campaigns/ablation_family.toml is the current spec."""
+    from sac_fmu.campaign import prepare
+    from scenarios.ablation import (FAMILY_ABLATION_SPEC, ablation_steps, family_aliases,
+                                    family_spec, leave_one_out)
+
+    assert FAMILY_ABLATION_SPEC.read_text() == family_spec(40), (
+        "campaigns/ablation_family.toml is stale: python -m scenarios.ablation spec > "
+        "campaigns/ablation_family.toml")
+    _, runs, _ = prepare(FAMILY_ABLATION_SPEC, sac_dist)
+    by = {}
+    for r in runs:
+        by.setdefault(r.labels["variant"], []).append(r)
+    expected = {label: p for label, _, p in ablation_steps()}
+    loo = dict(leave_one_out()[1:])
+    for label in family_aliases():
+        assert loo.pop(label) in expected.values()   # run once, as that step
+    expected.update(loo)
+    assert list(by) == list(expected)
+    for label, params in expected.items():
+        assert len(by[label]) == 40 and [r.labels["plant_index"] for r in by[label]] == \
+            list(range(40))
+        assert by[label][0].config["controller"] == pytest.approx(params.as_dict()), label
+    # the same plants for every configuration
+    assert len({json.dumps(r.config["plant"], sort_keys=True) for r in runs}) == 40
 
 
 def test_ablation_scenario_rows_equal_direct_runs(sac_dist, tmp_path):

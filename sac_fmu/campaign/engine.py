@@ -15,6 +15,19 @@ and instantiates from there.  Workers need no shared filesystem, only the
 same installation of the project (same Python, same path: the FMUs embed the
 build's Python, see the README).
 
+Worker start: a run's code (the master, the metrics, numpy, scipy, fmpy,
+python-control) is imported by every worker when it starts
+(:func:`warm_up_plugin`: also for workers that join later), not
+inside its first run: that import costs about 2 s of CPU once per worker
+process, which a cold worker charged to its first run (+2.4 s measured on
+a 2-3 s run).  A LocalCluster's workers run without Dask's statistical
+profiler (``distributed.worker.profile.enabled`` false: a thread that
+samples every thread's stack 100 times a second, for the dashboard's
+profile page; it took the GIL from the run and 3-6% of a core per worker).
+Workers started with ``dask worker`` take their configuration from their
+own environment (``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``,
+docs/campaigns.md).
+
 Results: the client appends each finished run to ``DIR/runs.jsonl`` as it
 arrives (one JSON line per run, flushed): the client is the only writer, so
 a run appears once however often the scheduler had to run it.  A new
@@ -34,7 +47,17 @@ from typing import Any, Callable, Iterable, Sequence, TextIO
 from .runner import execute_run, fmu_cache_path
 from .spec import RunSpec
 
-__all__ = ["ResultStore", "Progress", "run_serial", "run_dask", "worker_run"]
+__all__ = ["ResultStore", "Progress", "run_serial", "run_dask", "worker_run", "warm_up",
+           "warm_up_plugin", "LOCAL_WORKER_CONFIG"]
+
+#: Dask configuration of a LocalCluster's workers (see the module docstring).
+LOCAL_WORKER_CONFIG: dict[str, Any] = {"distributed.worker.profile.enabled": False}
+
+#: Modules a run imports (:func:`sac_fmu.campaign.runner._simulate` and the fault runs).
+RUN_MODULES: tuple[str, ...] = ("numpy", "scipy.signal", "fmpy", "fmpy.fmi2", "fmu_src.master",
+                                "scenarios.closed_loop", "scenarios.metrics",
+                                "scenarios.motion", "scenarios.faults", "controller",
+                                "plant_models")
 
 
 class ResultStore:
@@ -135,12 +158,47 @@ def _fmt_time(s: float) -> str:
 def run_serial(runs: Sequence[RunSpec], fmu_paths: dict, store: ResultStore,
                progress: Progress | None = None,
                execute: Callable[..., dict] = execute_run) -> None:
-    """Run each run in this process, in order, recording each result."""
+    """Run each run in this process, in order, recording each result.
+
+    The run's modules are imported first (:func:`warm_up`), as in a Dask
+    worker, so that no run's CPU time includes them.
+    """
+    warm_up()
     for r in runs:
         res = execute(r.config, fmu_paths, r.id)
         store.add(res)
         if progress is not None:
             progress.update(res["status"])
+
+
+def warm_up() -> float:
+    """Import the modules a run needs (:data:`RUN_MODULES`); the thread CPU time it took (s)."""
+    import importlib
+
+    c0 = time.thread_time()
+    for name in RUN_MODULES:
+        importlib.import_module(name)
+    return time.thread_time() - c0
+
+
+def warm_up_plugin() -> Any:
+    """A :class:`distributed.WorkerPlugin` that runs :func:`warm_up` when a worker starts.
+
+    Dask runs its ``setup`` on every worker of the cluster when it is
+    registered (:func:`run_dask` does, before sending the FMUs) and on each
+    worker that joins later (a restarted one included); the CPU time it took
+    is kept as the worker's attribute ``sac_fmu_warm_up`` (s).
+    """
+    from distributed import WorkerPlugin
+
+    class WarmUp(WorkerPlugin):
+        name = "sac-fmu-warm-up"
+        idempotent = True
+
+        def setup(self, worker) -> None:
+            worker.sac_fmu_warm_up = warm_up()
+
+    return WarmUp()
 
 
 def worker_run(config: dict, fmus: dict, run: str) -> dict:
@@ -193,8 +251,12 @@ def run_dask(runs: Sequence[RunSpec], fmu_files: dict, store: ResultStore,
     if client is None:
         if scheduler is None:
             n = workers or _cores()
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0")
+            import dask
+
+            # a Nanny hands the configuration of its creation to the worker process
+            with dask.config.set(LOCAL_WORKER_CONFIG):
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       dashboard_address=":0")
             own.append(cluster)
             client = Client(cluster)
         else:
@@ -203,6 +265,7 @@ def run_dask(runs: Sequence[RunSpec], fmu_files: dict, store: ResultStore,
     try:
         from .spec import file_digest
 
+        client.register_plugin(warm_up_plugin())
         scattered = {}
         for role, path in fmu_files.items():
             data = Path(path).read_bytes()
