@@ -31,17 +31,24 @@ The rows of the three executions are checked equal (except ``wall_time``).
 The CPU time of each run (of the thread that ran it) is printed beside the
 wall times: on a machine shared with other work, a run that waits for a core
 shows a wall time above its CPU time, which is the machine's load, not the
-engine's cost.
+engine's cost.  Per execution: the mean and the median of the runs' CPU
+times (a cost that only some runs pay, e.g. a worker's first, shows as mean
+above median), and the CPU time of the processes this one started and
+reaped (``RUSAGE_CHILDREN``: the LocalCluster's or the CLI's workers and
+scheduler, every thread, start-up included) beside this process's own.
 
 Usage::
 
-    python benchmarks/bench_campaign.py [--dist dist] [--plants 24]
+    python benchmarks/bench_campaign.py [--dist dist] [--plants 24] [--modes serial,2,cli,1]
+    python benchmarks/bench_campaign.py --plants 12 --modes serial,2,serial,2   # side by side
 """
 from __future__ import annotations
 
 import argparse
 import math
 import os
+import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -89,6 +96,13 @@ def _load() -> str:
         return "n/a"
 
 
+def _rusage() -> tuple[float, float]:
+    """CPU time (user + system, s) of this process and of its reaped children."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime, ch.ru_utime + ch.ru_stime
+
+
 def _cli_cluster(tmp: Path, n: int):
     """A ``dask scheduler`` and ``n`` ``dask worker`` processes, each in its own session."""
     import socket
@@ -118,7 +132,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dist", default=str(ROOT / "dist"))
     ap.add_argument("--plants", type=int, default=24, help="plants (x 2 seeds = runs)")
+    ap.add_argument("--modes", default="serial,2,cli,1",
+                    help="executions, in this order: serial, 2 (workers), cli (2 CLI workers), "
+                         "1 (worker); serial and 2 side by side: --modes serial,2,serial,2")
     args = ap.parse_args()
+    names = {"serial": ("serial", 0), "2": ("2 workers", 2), "cli": ("2 CLI workers", None),
+             "1": ("1 worker", 1)}
+    modes = [m.strip() for m in args.modes.split(",")]
+    bad = [m for m in modes if m not in names]
+    if bad or "serial" not in modes:
+        raise SystemExit(f"--modes: expected a list of {list(names)} with serial, got "
+                         f"{args.modes!r}")
     if args.plants < 1:
         raise SystemExit(f"--plants must be >= 1, got {args.plants}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_campaign_"))
@@ -126,15 +150,18 @@ def main() -> None:
     spec.write_text(SPEC.format(plants=args.plants))
     print(f"load average before: {_load()}", flush=True)
     res = {}
-    for label, workers in (("serial", 0), ("2 workers", 2), ("2 CLI workers", None),
-                           ("1 worker", 1)):
+    rounds: dict[str, list] = {}
+    for i, m in enumerate(modes):
+        label, workers = names[m]
         procs = []
         scheduler = None
+        ru0 = _rusage()
         if workers is None:
             scheduler, procs = _cli_cluster(tmp, 2)
         t0 = time.perf_counter()
         try:
-            r = run_campaign(spec, tmp / label.replace(" ", "_"), args.dist, workers=workers,
+            r = run_campaign(spec, tmp / f"{i}_{label.replace(' ', '_')}", args.dist,
+                             workers=workers,
                              scheduler=scheduler, stream=None, plots=False)
         finally:
             for p in procs:
@@ -146,33 +173,51 @@ def main() -> None:
                     p.kill()
                     p.wait()
         wall = time.perf_counter() - t0
+        ru1 = _rusage()
         runs = {row["run"]: row["wall_time"] for row in r.rows}
-        cpu = sum(x.get("cpu_time", math.nan) for x in r.results.values())
+        cpus = [x.get("cpu_time", math.nan) for x in r.results.values()]
+        cpu = sum(cpus)
         res[label] = (wall, r.startup, sum(runs.values()), len(runs), r)
+        rounds.setdefault(label, []).append(res[label])
         print(f"{label:13s}: {wall:7.1f} s for {len(runs)} runs (start-up {r.startup:.1f} s, "
               f"sum of run wall times {sum(runs.values()):.1f} s, of their CPU times "
-              f"{cpu:.1f} s), load {_load()}", flush=True)
+              f"{cpu:.1f} s; run CPU mean {cpu / len(cpus):.2f} s, median "
+              f"{statistics.median(cpus):.2f} s; CPU of this process {ru1[0] - ru0[0]:.1f} s, "
+              f"of its reaped children {ru1[1] - ru0[1]:.1f} s), load {_load()}", flush=True)
     strip = [[{k: v for k, v in row.items() if k != "wall_time"} for row in x[4].rows]
              for x in res.values()]
     assert all(s == strip[0] for s in strip), "rows differ between executions"
     ws, _, sum_s, n, _ = res["serial"]
-    w2, s2, _, _, _ = res["2 workers"]
-    wc, sc, _, _, _ = res["2 CLI workers"]
-    w1, s1, sum_1, _, _ = res["1 worker"]
-    print(f"speed-up serial / 2 workers: {ws / (w2 - s2):.2f}x without start-up, "
-          f"{ws / w2:.2f}x with start-up ({s2:.1f} s)")
-    print(f"speed-up serial / 2 CLI workers (own sessions): {ws / (wc - sc):.2f}x without "
-          f"start-up, {ws / wc:.2f}x with the connection and FMU transfer ({sc:.1f} s)")
+    if "2 workers" in res:
+        w2, s2, _, _, _ = res["2 workers"]
+        print(f"speed-up serial / 2 workers: {ws / (w2 - s2):.2f}x without start-up, "
+              f"{ws / w2:.2f}x with start-up ({s2:.1f} s)")
+        if len(rounds["serial"]) > 1 and len(rounds["2 workers"]) > 1:
+            pairs = list(zip(rounds["serial"], rounds["2 workers"]))
+            print("per round (serial / 2 workers, without start-up): " + ", ".join(
+                f"{a[0] / (b[0] - b[1]):.2f}x" for a, b in pairs))
+    if "2 CLI workers" in res:
+        wc, sc, _, _, _ = res["2 CLI workers"]
+        print(f"speed-up serial / 2 CLI workers (own sessions): {ws / (wc - sc):.2f}x without "
+              f"start-up, {ws / wc:.2f}x with the connection and FMU transfer ({sc:.1f} s)")
     cpu = {k: sum(x.get("cpu_time", math.nan) for x in v[4].results.values()) / v[3]
            for k, v in res.items()}
-    print("CPU time per run: " + ", ".join(f"{k} {v:.2f} s" for k, v in cpu.items()))
-    print(f"bound with two free cores (2 x serial CPU per run / 2-worker CPU per run): "
-          f"{2 * cpu['serial'] / cpu['2 workers']:.2f}x")
-    over = (w1 - s1 - sum_1) / n
-    mean_run = sum_1 / n
-    print(f"engine overhead per run (1 worker): {1e3 * over:.0f} ms = "
-          f"{100 * over / mean_run:.1f}% of a run (mean run {mean_run:.2f} s); "
-          f"cluster start-up + FMU transfer {s1:.1f} s")
+    med = {k: statistics.median(x.get("cpu_time", math.nan) for x in v[4].results.values())
+           for k, v in res.items()}
+    print("CPU time per run (mean): " + ", ".join(f"{k} {v:.2f} s" for k, v in cpu.items()))
+    print("CPU time per run (median): " + ", ".join(f"{k} {v:.2f} s" for k, v in med.items()))
+    print("CPU per run in a worker / serial (mean): " + ", ".join(
+        f"{k} {v / cpu['serial']:.3f}" for k, v in cpu.items() if k != "serial"))
+    if "2 workers" in res:
+        print(f"bound with two free cores (2 x serial CPU per run / 2-worker CPU per run): "
+              f"{2 * cpu['serial'] / cpu['2 workers']:.2f}x")
+    if "1 worker" in res:
+        w1, s1, sum_1, _, _ = res["1 worker"]
+        over = (w1 - s1 - sum_1) / n
+        mean_run = sum_1 / n
+        print(f"engine overhead per run (1 worker): {1e3 * over:.0f} ms = "
+              f"{100 * over / mean_run:.1f}% of a run (mean run {mean_run:.2f} s); "
+              f"cluster start-up + FMU transfer {s1:.1f} s")
     print(f"serial: mean run {sum_s / n:.2f} s, execution overhead "
           f"{100 * (ws - sum_s) / ws:.1f}% (spec check, result files)")
     print(f"rows identical in the {len(strip)} executions: yes ({len(strip[0])} rows)")
