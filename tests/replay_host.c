@@ -10,20 +10,8 @@
  * get outputs) as "STEP_NS <ns>" to stderr, and the CPU time of the process
  * (all threads) over them as "STEP_CPU_NS <ns>".
  */
-#include <dlfcn.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
+#include "fmi2_host.h"
 #include <time.h>
-typedef void *C;
-typedef unsigned int VR;
-typedef struct {
-    void (*logger)(void *, const char *, int, const char *, const char *, ...);
-    void *(*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void *);
-    void (*stepFinished)(void *, int);
-    void *env;
-} CB;
 static void logger(void *e, const char *i, int s, const char *c, const char *m, ...)
 {
     va_list ap;
@@ -38,19 +26,10 @@ int main(int argc, char **argv)
     if (argc < 9) { fprintf(stderr, "usage: see replay_host.c\n"); return 2; }
     void *h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!h) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 3; }
-    C (*inst)(const char *, int, const char *, const char *, const CB *, int, int)
-        = dlsym(h, "fmi2Instantiate");
-    int (*setup)(C, int, double, double, int, double) = dlsym(h, "fmi2SetupExperiment");
-    int (*enter)(C) = dlsym(h, "fmi2EnterInitializationMode");
-    int (*leave)(C) = dlsym(h, "fmi2ExitInitializationMode");
-    int (*setr)(C, const VR *, size_t, const double *) = dlsym(h, "fmi2SetReal");
-    int (*seti)(C, const VR *, size_t, const int *) = dlsym(h, "fmi2SetInteger");
-    int (*getr)(C, const VR *, size_t, double *) = dlsym(h, "fmi2GetReal");
-    int (*dostep)(C, double, double, int) = dlsym(h, "fmi2DoStep");
-    int (*term)(C) = dlsym(h, "fmi2Terminate");
-    void (*freei)(C) = dlsym(h, "fmi2FreeInstance");
+    Fmi2 f;
+    fmi2_bind(h, &f);
     CB cb = {logger, calloc, free, NULL, NULL};
-    C c = inst("replay", 1, argv[3], argv[2], &cb, 0, 0);
+    C c = f.inst("replay", 1, argv[3], argv[2], &cb, 0, 0);
     if (!c) { fprintf(stderr, "INSTANCE-NULL\n"); return 4; }
     int n = atoi(argv[4]);
     VR vin[2] = {(VR)atoi(argv[5]), (VR)atoi(argv[6])}, vdir = (VR)atoi(argv[7]);
@@ -63,14 +42,14 @@ int main(int argc, char **argv)
     for (int j = 0; j < nout; j++) vout[j] = (VR)atoi(argv[8 + j]);
     for (int k = 0; k < n; k++)
         if (scanf("%la %la %d", &in[2 * k], &in[2 * k + 1], &dir[k]) != 3) return 6;
-    if (setup(c, 0, 0.0, 0.0, 0, 0.0) || enter(c) || leave(c)) return 5;
+    if (f.setup(c, 0, 0.0, 0.0, 0, 0.0) || f.enter(c) || f.leave(c)) return 5;
     const double dt = 0.0025;
     struct timespec t0, t1, c0, c1;
     clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &c0);
     clock_gettime(CLOCK_MONOTONIC, &t0);
     for (int k = 0; k < n; k++) {
-        if (setr(c, vin, 2, &in[2 * k]) || seti(c, &vdir, 1, &dir[k])
-            || dostep(c, k * dt, dt, 1) || getr(c, vout, (size_t)nout, &all[(size_t)k * nout]))
+        if (f.setr(c, vin, 2, &in[2 * k]) || f.seti(c, &vdir, 1, &dir[k])
+            || f.dostep(c, k * dt, dt, 1) || f.getr(c, vout, (size_t)nout, &all[(size_t)k * nout]))
             return 7;
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
@@ -83,7 +62,7 @@ int main(int argc, char **argv)
             (long long)(t1.tv_sec - t0.tv_sec) * 1000000000LL + (t1.tv_nsec - t0.tv_nsec));
     fprintf(stderr, "STEP_CPU_NS %lld\n",
             (long long)(c1.tv_sec - c0.tv_sec) * 1000000000LL + (c1.tv_nsec - c0.tv_nsec));
-    if (term(c)) return 8;
-    freei(c);
+    if (f.term(c)) return 8;
+    f.freei(c);
     return 0;
 }

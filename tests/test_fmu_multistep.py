@@ -17,6 +17,7 @@ import os
 import shutil
 import subprocess
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,18 +222,7 @@ def test_fmu_steps_of_two_periods_equal_step_held_and_a_non_multiple_is_refused(
 
 
 _FMUCHECK_LIKE_HOST = r'''
-#include <dlfcn.h>
-#include <stdio.h>
-#include <stdlib.h>
-typedef void* C;
-typedef unsigned int VR;
-typedef struct {
-    void (*logger)(void*, const char*, int, const char*, const char*, ...);
-    void* (*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void*);
-    void (*stepFinished)(void*, int);
-    void* env;
-} CB;
+#include "fmi2_host.h"
 static void logger(void* e, const char* i, int s, const char* c, const char* m, ...) {
     fprintf(stderr, "[%s %d] %s\n", i, s, m);
 }
@@ -240,22 +230,14 @@ int main(int argc, char** argv) {
     /* host lib.so resource-uri guid tend hstep vr_y vr_u_ref vr_direction vr_u */
     void* h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!h) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 3; }
-    C (*inst)(const char*, int, const char*, const char*, const CB*, int, int) = dlsym(h, "fmi2Instantiate");
-    int (*setup)(C, int, double, double, int, double) = dlsym(h, "fmi2SetupExperiment");
-    int (*enter)(C) = dlsym(h, "fmi2EnterInitializationMode");
-    int (*leave)(C) = dlsym(h, "fmi2ExitInitializationMode");
-    int (*setr)(C, const VR*, size_t, const double*) = dlsym(h, "fmi2SetReal");
-    int (*seti)(C, const VR*, size_t, const int*) = dlsym(h, "fmi2SetInteger");
-    int (*getr)(C, const VR*, size_t, double*) = dlsym(h, "fmi2GetReal");
-    int (*dostep)(C, double, double, int) = dlsym(h, "fmi2DoStep");
-    int (*term)(C) = dlsym(h, "fmi2Terminate");
-    void (*freei)(C) = dlsym(h, "fmi2FreeInstance");
+    Fmi2 f;
+    fmi2_bind(h, &f);
     CB cb = {logger, calloc, free, NULL, NULL};
-    C c = inst("checker", 1, argv[3], argv[2], &cb, 0, 1);
+    C c = f.inst("checker", 1, argv[3], argv[2], &cb, 0, 1);
     if (!c) return 4;
     double tend = atof(argv[4]), hstep = atof(argv[5]);
     VR vy = atoi(argv[6]), vr = atoi(argv[7]), vd = atoi(argv[8]), vu = atoi(argv[9]);
-    if (setup(c, 0, 0.0, 0.0, 0, 0.0) || enter(c) || leave(c)) return 5;
+    if (f.setup(c, 0, 0.0, 0.0, 0, 0.0) || f.enter(c) || f.leave(c)) return 5;
     /* the FMI Compliance Checker's loop: time accumulated, the last step kept
        (canHandleVariableCommunicationStepSize = false) */
     double tcur = 0.0;
@@ -263,15 +245,15 @@ int main(int argc, char** argv) {
         double y, ur, u;
         int d;
         if (scanf("%la %la %d", &y, &ur, &d) != 3) return 6;
-        if (setr(c, &vy, 1, &y) || setr(c, &vr, 1, &ur) || seti(c, &vd, 1, &d)) return 7;
-        int st = dostep(c, tcur, hstep, 1);
+        if (f.setr(c, &vy, 1, &y) || f.setr(c, &vr, 1, &ur) || f.seti(c, &vd, 1, &d)) return 7;
+        int st = f.dostep(c, tcur, hstep, 1);
         if (st > 1) { printf("status %d\n", st); break; }
         tcur = tcur + hstep;
-        if (getr(c, &vu, 1, &u)) return 8;
+        if (f.getr(c, &vu, 1, &u)) return 8;
         printf("%a\n", u);
     }
-    if (term(c)) return 9;
-    freei(c);
+    if (f.term(c)) return 9;
+    f.freei(c);
     return 0;
 }
 '''
@@ -286,7 +268,8 @@ def test_c_host_stepping_like_fmucheck_h_0_01(fmu_dir, tmp_path):
         pytest.skip("no gcc: the FMUs then work in Python hosts only")
     (tmp_path / "host.c").write_text(_FMUCHECK_LIKE_HOST)
     exe = tmp_path / "host"
-    subprocess.run([gcc, "-O1", "-o", str(exe), str(tmp_path / "host.c"), "-ldl"],
+    subprocess.run([gcc, "-O1", "-I", str(Path(__file__).parent), "-o", str(exe),
+                    str(tmp_path / "host.c"), "-ldl"],
                    check=True, capture_output=True)
     path = fmu_dir / f"{MI}.fmu"
     unz = tmp_path / "fmu"

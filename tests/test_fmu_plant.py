@@ -398,20 +398,8 @@ def test_libcosim_equals_fmpy_and_python(fmu_dir, name):
 
 
 _C_HOST = r'''
-#include <dlfcn.h>
+#include "fmi2_host.h"
 #include <math.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-typedef void* C;
-typedef unsigned int VR;
-typedef struct {
-    void (*logger)(void*, const char*, int, const char*, const char*, ...);
-    void* (*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void*);
-    void (*stepFinished)(void*, int);
-    void* env;
-} CB;
 static void logger(void* e, const char* i, int s, const char* c, const char* m, ...) {
     fprintf(stderr, "[%s %d] %s\n", i, s, m);
 }
@@ -419,31 +407,24 @@ int main(int argc, char** argv) {
     /* host lib.so resource-uri guid n vr_u vr_y vr_v vr_p */
     void* h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!h) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 3; }
-    C (*inst)(const char*, int, const char*, const char*, const CB*, int, int) = dlsym(h, "fmi2Instantiate");
-    int (*setup)(C, int, double, double, int, double) = dlsym(h, "fmi2SetupExperiment");
-    int (*enter)(C) = dlsym(h, "fmi2EnterInitializationMode");
-    int (*leave)(C) = dlsym(h, "fmi2ExitInitializationMode");
-    int (*setr)(C, const VR*, size_t, const double*) = dlsym(h, "fmi2SetReal");
-    int (*getr)(C, const VR*, size_t, double*) = dlsym(h, "fmi2GetReal");
-    int (*dostep)(C, double, double, int) = dlsym(h, "fmi2DoStep");
-    int (*term)(C) = dlsym(h, "fmi2Terminate");
-    void (*freei)(C) = dlsym(h, "fmi2FreeInstance");
+    Fmi2 f;
+    fmi2_bind(h, &f);
     CB cb = {logger, calloc, free, NULL, NULL};
-    C c = inst("chost", 1, argv[3], argv[2], &cb, 0, 1);
+    C c = f.inst("chost", 1, argv[3], argv[2], &cb, 0, 1);
     if (!c) return 4;
     int n = atoi(argv[4]);
     VR vu = atoi(argv[5]), vo[3] = {atoi(argv[6]), atoi(argv[7]), atoi(argv[8])};
-    if (setup(c, 0, 0.0, 0.0, 0, 0.0) || enter(c) || leave(c)) return 5;
+    if (f.setup(c, 0, 0.0, 0.0, 0, 0.0) || f.enter(c) || f.leave(c)) return 5;
     double t = 0.0, dt = 0.0025;
     for (int k = 0; k < n; k++) {
         double u, o[3];
         if (scanf("%la", &u) != 1) return 6;
-        if (setr(c, &vu, 1, &u) || dostep(c, t, dt, 1) || getr(c, vo, 3, o)) return 7;
+        if (f.setr(c, &vu, 1, &u) || f.dostep(c, t, dt, 1) || f.getr(c, vo, 3, o)) return 7;
         t += dt;
         printf("%a %a %a\n", o[0], o[1], o[2]);
     }
-    if (term(c)) return 8;
-    freei(c);
+    if (f.term(c)) return 8;
+    f.freei(c);
     return 0;
 }
 '''
@@ -455,7 +436,8 @@ def test_c_host_without_preload_or_pythonpath(fmu_dir, tmp_path):
         pytest.skip("no gcc: the FMUs then work in Python hosts only")
     (tmp_path / "host.c").write_text(_C_HOST)
     exe = tmp_path / "host"
-    subprocess.run([gcc, "-O1", "-o", str(exe), str(tmp_path / "host.c"), "-ldl", "-lm"],
+    subprocess.run([gcc, "-O1", "-I", str(Path(__file__).parent), "-o", str(exe),
+                    str(tmp_path / "host.c"), "-ldl", "-lm"],
                    check=True, capture_output=True)
     name = "CMMPlant_extended"
     unz = tmp_path / "fmu"

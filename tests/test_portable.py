@@ -30,18 +30,7 @@ MI = "SupervisoryAdaptiveController"
 H = 0.0025
 
 _PROBE = r'''
-#include <dlfcn.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include <stdlib.h>
-typedef void *C;
-typedef struct {
-    void (*logger)(void *, const char *, int, const char *, const char *, ...);
-    void *(*allocateMemory)(size_t, size_t);
-    void (*freeMemory)(void *);
-    void (*stepFinished)(void *, int);
-    void *env;
-} CB;
+#include "fmi2_host.h"
 static void logger(void *e, const char *i, int s, const char *c, const char *m, ...)
 {
     va_list ap;
@@ -57,25 +46,19 @@ int main(int argc, char **argv)
     /* probe <binary.so> <resource-uri> <guid> <steps> */
     void *h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!h) { printf("DLOPEN-FAILED %s\n", dlerror()); return 3; }
-    C (*inst)(const char *, int, const char *, const char *, const CB *, int, int)
-        = dlsym(h, "fmi2Instantiate");
-    int (*setup)(C, int, double, double, int, double) = dlsym(h, "fmi2SetupExperiment");
-    int (*enter)(C) = dlsym(h, "fmi2EnterInitializationMode");
-    int (*leave)(C) = dlsym(h, "fmi2ExitInitializationMode");
-    int (*dostep)(C, double, double, int) = dlsym(h, "fmi2DoStep");
-    int (*term)(C) = dlsym(h, "fmi2Terminate");
-    void (*freei)(C) = dlsym(h, "fmi2FreeInstance");
+    Fmi2 f;
+    fmi2_bind(h, &f);
     CB cb = {logger, calloc, free, NULL, NULL};
-    C c = inst("probe", 1, argv[3], argv[2], &cb, 0, 0);
+    C c = f.inst("probe", 1, argv[3], argv[2], &cb, 0, 0);
     if (!c) { printf("INSTANCE-NULL\n"); return 4; }
     printf("INSTANCE-OK\n");
     fflush(stdout);
     int n = atoi(argv[4]);
-    if (setup(c, 0, 0.0, 0.0, 0, 0.0) || enter(c) || leave(c)) return 5;
+    if (f.setup(c, 0, 0.0, 0.0, 0, 0.0) || f.enter(c) || f.leave(c)) return 5;
     for (int k = 0; k < n; k++)
-        if (dostep(c, k * 0.0025, 0.0025, 1)) return 7;
-    if (term(c)) return 8;
-    freei(c);
+        if (f.dostep(c, k * 0.0025, 0.0025, 1)) return 7;
+    if (f.term(c)) return 8;
+    f.freei(c);
     printf("DONE\n");
     return 0;
 }
@@ -208,7 +191,8 @@ def probe(tmp_path_factory) -> Path:
         pytest.skip("no gcc: the FMUs then work in Python hosts only")
     d = tmp_path_factory.mktemp("probe")
     (d / "probe.c").write_text(_PROBE)
-    subprocess.run([gcc, "-O1", "-o", str(d / "probe"), str(d / "probe.c"), "-ldl"], check=True,
+    subprocess.run([gcc, "-O1", "-I", str(Path(__file__).parent), "-o", str(d / "probe"),
+                    str(d / "probe.c"), "-ldl"], check=True,
                    capture_output=True)
     return d / "probe"
 
