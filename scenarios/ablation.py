@@ -44,9 +44,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from scenarios import cosim
-from scenarios.closed_loop import repeat_program
+from scenarios.closed_loop import standard_cycles
 from scenarios.metrics import EVENT_NAMES, compare_runs
-from scenarios.motion import MotionProgram
 
 __all__ = ["STEPS", "ablation_steps", "leave_one_out", "family_variants", "family_aliases",
            "family_spec",
@@ -383,36 +382,13 @@ def run_family(dist: Path = Path("dist"), out: Path = Path("results/ablation-fam
     return summary
 
 
+@cosim.run_doc("Run the ablation through the FMUs and write its results.",
+               short="Short moves and rests, one cycle, the mid arm only and no leave-one-out "
+                     "table (for tests).")
 def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: bool = False,
         seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
-    """Run the ablation through the FMUs and write its results.
-
-    Parameters
-    ----------
-    dist : Path
-        Folder of the built FMUs.
-    out : Path
-        Output folder.
-    short : bool
-        Short moves and rests, one cycle, the mid arm only and no leave-one-out
-        table (for tests).
-    seed : int
-        Plant noise seed.
-    cycles : int
-        Repetitions of the motion program (the last is measured).
-    show_progress : bool
-        Progress bars on stderr.
-
-    Returns
-    -------
-    str
-        The Markdown summary.
-    """
     plt, out, t_start = cosim.start_run(out)
-    if short:
-        cycles = 1
-    one = MotionProgram.standard(short=short)
-    prog, events = repeat_program(one, cycles)
+    one, prog, events, cycles = standard_cycles(short, cycles)
     h = prog.sample_period
     steps = ablation_steps()
     loo = [] if short else leave_one_out()

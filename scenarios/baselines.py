@@ -59,12 +59,11 @@ import numpy as np
 
 from controller.parameters import PRESETS
 from scenarios import cosim
-from scenarios.closed_loop import repeat_program
+from scenarios.closed_loop import standard_cycles
 import dataclasses
 
 from scenarios.lqg import TUNE_INPUT_NOISE, FixedLQG, tune_design
 from scenarios.metrics import EVENT_NAMES, compare_runs
-from scenarios.motion import MotionProgram
 from scenarios.paper_fidelity import diagnostics, paper_record, reason_lines
 from scenarios.table2 import metric_rows, write_metric_csv
 
@@ -137,35 +136,13 @@ def _pct(v: float) -> str:
     return f"{100 * v:.1f}%"
 
 
+@cosim.run_doc("Run the baselines scenario through the FMUs and write its results.",
+               short="Short moves and rests, one cycle and a two-point LQG tuning grid (for "
+                     "tests).")
 def run(dist: Path = Path("dist"), out: Path = Path("results/baselines"), short: bool = False,
         seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
-    """Run the baselines scenario through the FMUs and write its results.
-
-    Parameters
-    ----------
-    dist : Path
-        Folder of the built FMUs.
-    out : Path
-        Output folder.
-    short : bool
-        Short moves and rests, one cycle and a two-point LQG tuning grid (for tests).
-    seed : int
-        Plant noise seed.
-    cycles : int
-        Repetitions of the motion program; the last one is measured.
-    show_progress : bool
-        Progress bars on stderr.
-
-    Returns
-    -------
-    str
-        The Markdown summary.
-    """
     plt, out, t_start = cosim.start_run(out)
-    if short:
-        cycles = 1
-    one = MotionProgram.standard(short=short)
-    prog, events = repeat_program(one, cycles)
+    one, prog, events, cycles = standard_cycles(short, cycles)
     h = prog.sample_period
 
     grid = ({"input_noise": (1e-2,), "control_weight": (0.05, 0.5)} if short else {})

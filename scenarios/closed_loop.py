@@ -51,6 +51,34 @@ def repeat_program(program: MotionProgram, cycles: int) -> tuple[MotionProgram, 
     return rep, events
 
 
+def standard_cycles(short: bool, cycles: int) -> tuple[MotionProgram, MotionProgram,
+                                                     dict[str, int], int]:
+    """The standard motion program repeated: the start of the Table 2-like scenarios.
+
+    Parameters
+    ----------
+    short : bool
+        The short program (:meth:`MotionProgram.standard`), and one cycle.
+    cycles : int
+        Repetitions (unused with ``short``).
+
+    Returns
+    -------
+    one : MotionProgram
+        One cycle.
+    program : MotionProgram
+        ``one`` repeated (:func:`repeat_program`).
+    events : dict of str to int
+        Sample index of each event of the last cycle.
+    cycles : int
+        The repetitions (1 with ``short``).
+    """
+    one = MotionProgram.standard(short=short)
+    cycles = 1 if short else cycles
+    prog, events = repeat_program(one, cycles)
+    return one, prog, events, cycles
+
+
 def _extension_list(extension: np.ndarray | None, n: int) -> list[float] | None:
     if extension is None:
         return None

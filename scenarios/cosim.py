@@ -4,14 +4,15 @@ The master itself is :mod:`fmu_src.master` (fmpy and libcosim, one closed
 loop); its names are available here under the same names (``cosim.closed_loop``,
 ``cosim.FmuInstance``, ``cosim.open_plant`` ...), so a scenario imports one
 module. Added here: :func:`start_run` (the common start of a scenario's
-``run``), :func:`write_csv` and :func:`md_table` (its outputs).
+``run``), :func:`run_doc` (the docstring of its parameters),
+:func:`write_csv` and :func:`md_table` (its outputs).
 """
 from __future__ import annotations
 
 import csv
 import time
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Callable, Iterable, Mapping, Sequence, TypeVar
 
 import numpy as np
 
@@ -23,7 +24,57 @@ from fmu_src.master import (CONTROLLER_FMU, PLANT_FMUS, CosimError, FmuInstance,
 __all__ = ["FmuInstance", "CosimError", "progress", "closed_loop", "open_loop", "drive",
            "PLANT_FMUS", "CONTROLLER_FMU", "controller_start_values", "open_plant",
            "open_controller", "controller_capacity", "run_uncontrolled", "run_controlled",
-           "libcosim_closed_loop", "start_run", "write_csv", "md_table"]
+           "libcosim_closed_loop", "start_run", "run_doc", "write_csv", "md_table"]
+
+_F = TypeVar("_F", bound=Callable)
+
+
+def run_doc(summary: str, short: str, *, dist: str = "Folder of the built FMUs.",
+            seed: str = "Plant noise seed.",
+            cycles: tuple[str, str] = ("int", "Repetitions of the motion program; the last one "
+                                              "is measured."),
+            progress: str = "Progress bars on stderr.",
+            extra: Mapping[str, tuple[str, str]] | None = None) -> Callable[[_F], _F]:
+    """Decorator: the numpydoc docstring of a scenario's ``run``.
+
+    Every scenario's ``run(dist, out, short, seed, cycles, show_progress)``
+    (``sac-fmu run SCENARIO`` calls it) documents the same parameters; the
+    decorated function gets ``summary`` and those parameters with the
+    scenario's own texts.
+
+    Parameters
+    ----------
+    summary : str
+        The first line.
+    short : str
+        What ``short`` changes.
+    dist, seed, progress : str
+        Texts of ``dist``, ``seed`` and ``show_progress``.
+    cycles : (str, str)
+        Type and text of ``cycles``.
+    extra : mapping name -> (type, text), optional
+        Further parameters, after ``show_progress``.
+    """
+    params = [("dist", "Path", dist), ("out", "Path", "Output folder."), ("short", "bool", short),
+              ("seed", "int", seed), ("cycles", *cycles), ("show_progress", "bool", progress)]
+    params += [(k, t, text) for k, (t, text) in (extra or {}).items()]
+
+    def wrap(text: str) -> list[str]:
+        import textwrap
+
+        return textwrap.wrap(text, width=84, initial_indent="        ",
+                             subsequent_indent="        ")
+
+    lines = [summary, "", "    Parameters", "    ----------"]
+    for name, kind, text in params:
+        lines += [f"    {name} : {kind}", *wrap(text)]
+    lines += ["", "    Returns", "    -------", "    str", "        The Markdown summary.", "    "]
+
+    def deco(f: _F) -> _F:
+        f.__doc__ = "\n".join(lines)
+        return f
+
+    return deco
 
 
 def start_run(out: Path) -> tuple:

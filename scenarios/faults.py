@@ -302,30 +302,15 @@ def _recovered(rec: dict[str, Any], tolerance: float = TOLERANCE) -> bool:
     return rec["n_after_deadline"] >= 2 and rec["worst_after"] <= tolerance
 
 
+@cosim.run_doc("Run the four faults and their references through the FMUs; write the results.",
+               short="The short motion program (0.9 s moves and rests) and 4 cycles (for tests).",
+               dist="Folder of the built FMUs (``CMMPlant.fmu``, "
+                    "``SupervisoryAdaptiveController.fmu``).",
+               seed="Plant noise seed (the same for every run).",
+               cycles=("int, optional", "Cycles of the program (default 6, or 4 with ``short``); "
+                       ">= 4."))
 def run(dist: Path = Path("dist"), out: Path = Path("results/faults"), short: bool = False,
         seed: int = 0, cycles: int | None = None, show_progress: bool = True) -> str:
-    """Run the four faults and their references through the FMUs; write the results.
-
-    Parameters
-    ----------
-    dist : Path
-        Folder of the built FMUs (``CMMPlant.fmu``, ``SupervisoryAdaptiveController.fmu``).
-    out : Path
-        Output folder.
-    short : bool
-        The short motion program (0.9 s moves and rests) and 4 cycles (for tests).
-    seed : int
-        Plant noise seed (the same for every run).
-    cycles : int, optional
-        Cycles of the program (default 6, or 4 with ``short``); >= 4.
-    show_progress : bool
-        Progress bars on stderr.
-
-    Returns
-    -------
-    str
-        The Markdown summary.
-    """
     plt, out, t_start = cosim.start_run(out)
     cycles = (4 if short else 6) if cycles is None else int(cycles)
     if cycles < FAULT_CYCLE + 2:

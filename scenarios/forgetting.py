@@ -87,30 +87,11 @@ def _json_safe(obj):
     return obj
 
 
+@cosim.run_doc("Run the forgetting-factor study through the FMUs and write its results.",
+               short="Two factors, one speed, the mid preset, short moves, one cycle (for tests).",
+               progress="Progress bar on stderr.")
 def run(dist: Path = Path("dist"), out: Path = Path("results/forgetting"), short: bool = False,
         seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
-    """Run the forgetting-factor study through the FMUs and write its results.
-
-    Parameters
-    ----------
-    dist : Path
-        Folder of the built FMUs.
-    out : Path
-        Output folder.
-    short : bool
-        Two factors, one speed, the mid preset, short moves, one cycle (for tests).
-    seed : int
-        Plant noise seed.
-    cycles : int
-        Repetitions of the motion program; the last one is measured.
-    show_progress : bool
-        Progress bar on stderr.
-
-    Returns
-    -------
-    str
-        The Markdown summary.
-    """
     from controller import ControllerParameters
 
     plt, out, t_start = cosim.start_run(out)

@@ -42,9 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from scenarios import cosim
-from scenarios.closed_loop import repeat_program
+from scenarios.closed_loop import standard_cycles
 from scenarios.metrics import EVENT_NAMES, compare_runs
-from scenarios.motion import MotionProgram
 
 __all__ = ["CASES", "DISCUSSION3_WINDOWS", "DISCUSSION3_CONFIDENCES", "arm_profile",
            "prediction_scores", "order_stats", "run"]
@@ -169,35 +168,13 @@ def order_stats(order: np.ndarray, direction: np.ndarray, arm: np.ndarray,
             "mean_order_retracted": float(o[ret].mean()) if ret.any() else float("nan")}
 
 
+@cosim.run_doc("Run the order-tracking scenario through the FMUs and write its results.",
+               short="Short moves and rests, one cycle, 8 arm steps per move (for tests).",
+               cycles=("int", "Repetitions of the motion program."))
 def run(dist: Path = Path("dist"), out: Path = Path("results/order-tracking"),
         short: bool = False, seed: int = 0, cycles: int = 2, show_progress: bool = True) -> str:
-    """Run the order-tracking scenario through the FMUs and write its results.
-
-    Parameters
-    ----------
-    dist : Path
-        Folder of the built FMUs.
-    out : Path
-        Output folder.
-    short : bool
-        Short moves and rests, one cycle, 8 arm steps per move (for tests).
-    seed : int
-        Plant noise seed.
-    cycles : int
-        Repetitions of the motion program.
-    show_progress : bool
-        Progress bars on stderr.
-
-    Returns
-    -------
-    str
-        The Markdown summary.
-    """
     plt, out, t_start = cosim.start_run(out)
-    if short:
-        cycles = 1
-    one = MotionProgram.standard(short=short)
-    prog, events = repeat_program(one, cycles)
+    one, prog, events, cycles = standard_cycles(short, cycles)
     h = prog.sample_period
     # a short run uses fewer arm steps (each new extension costs the plant a model rebuild)
     arm = arm_profile(prog.direction, levels=8 if short else 32)

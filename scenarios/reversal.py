@@ -142,30 +142,11 @@ def reversal_stats(direction: np.ndarray, abrupt: np.ndarray, mode: np.ndarray,
     return out, false_alarms
 
 
+@cosim.run_doc("Run the reversal scenario through the FMUs and write its results.",
+               short="Two cycles only (for tests).",
+               cycles=("int", "Number of +X/-X cycles."))
 def run(dist: Path = Path("dist"), out: Path = Path("results/reversal"), short: bool = False,
         seed: int = 0, cycles: int = 6, show_progress: bool = True) -> str:
-    """Run the reversal scenario through the FMUs and write its results.
-
-    Parameters
-    ----------
-    dist : Path
-        Folder of the built FMUs.
-    out : Path
-        Output folder.
-    short : bool
-        Two cycles only (for tests).
-    seed : int
-        Plant noise seed.
-    cycles : int
-        Number of +X/-X cycles.
-    show_progress : bool
-        Progress bars on stderr.
-
-    Returns
-    -------
-    str
-        The Markdown summary.
-    """
     plt, out, t_start = cosim.start_run(out)
     if short:
         cycles = 2

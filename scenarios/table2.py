@@ -50,7 +50,7 @@ from scipy import signal
 
 from controller.parameters import PRESETS
 from scenarios import cosim
-from scenarios.closed_loop import repeat_program
+from scenarios.closed_loop import standard_cycles
 from scenarios.metrics import EVENT_NAMES, compare_runs
 from scenarios.motion import MotionProgram
 from scenarios.paper_fidelity import diagnostics, paper_record, reason_lines
@@ -256,38 +256,16 @@ def _ssp_section(dist: Path, out: Path, runs: dict, prog: MotionProgram, events:
     return lines
 
 
+@cosim.run_doc("Run the Table 2 scenario through the FMUs and write its results.",
+               short="Short moves and rests (0.9 s) and one cycle (for tests).",
+               dist="Folder of the built FMUs (plants and controller).",
+               extra={"ssp": ("bool", "Also run the SSP archives of the set-up under libcosim (see"
+                                      " the module docstring; the short variant runs only mid with"
+                                      " the defaults).")})
 def run(dist: Path = Path("dist"), out: Path = Path("results/table2"), short: bool = False,
         seed: int = 0, cycles: int = 2, show_progress: bool = True, ssp: bool = True) -> str:
-    """Run the Table 2 scenario through the FMUs and write its results.
-
-    Parameters
-    ----------
-    dist : Path
-        Folder of the built FMUs (plants and controller).
-    out : Path
-        Output folder.
-    short : bool
-        Short moves and rests (0.9 s) and one cycle (for tests).
-    seed : int
-        Plant noise seed.
-    cycles : int
-        Repetitions of the motion program; the last one is measured.
-    show_progress : bool
-        Progress bars on stderr.
-    ssp : bool
-        Also run the SSP archives of the set-up under libcosim (see the
-        module docstring; the short variant runs only mid with the defaults).
-
-    Returns
-    -------
-    str
-        The Markdown summary.
-    """
     plt, out, t_start = cosim.start_run(out)
-    if short:
-        cycles = 1
-    one = MotionProgram.standard(short=short)
-    prog, events = repeat_program(one, cycles)
+    one, prog, events, cycles = standard_cycles(short, cycles)
     n_cycle = len(one.u_ref)
     h = prog.sample_period
     fs = 1.0 / h
