@@ -468,7 +468,10 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
     lines += cosim.md_table(["step", "what it adds", "parameters"],
                             [[lab, text, ", ".join(f"`{k}` {v}" for k, v in vals.items()) or "-"]
                              for lab, text, vals in STEPS])
-    lines += ["", f"Run time: {time.perf_counter() - t_start:.1f} s."]
+    lines += ["", "The same configurations on the plant family (p10 and median of J improvement "
+              "against no control and against the feed-forward, cold and warm): "
+              "`python -m scenarios.ablation family` (results/ablation-family/summary.md).",
+              "", f"Run time: {time.perf_counter() - t_start:.1f} s."]
     summary = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(summary)
     return summary
