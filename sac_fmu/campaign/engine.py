@@ -23,7 +23,8 @@ process, which a cold worker charged to its first run (+2.4 s measured on
 a 2-3 s run).  A LocalCluster's workers run without Dask's statistical
 profiler (``distributed.worker.profile.enabled`` false: a thread that
 samples every thread's stack 100 times a second, for the dashboard's
-profile page; it took the GIL from the run and 3-6% of a core per worker).
+profile page; the worker's threads other than the run's used 6% of a core
+with it and 3% without, one measurement at load ~10).
 Workers started with ``dask worker`` take their configuration from their
 own environment (``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``,
 docs/campaigns.md).
