@@ -312,7 +312,7 @@ def test_family_ablation_spec_is_the_steps_and_is_committed(sac_dist):
                                     family_spec, leave_one_out)
 
     assert FAMILY_ABLATION_SPEC.read_text() == family_spec(40), (
-        "campaigns/ablation_family.toml is stale: python -m scenarios.ablation spec > "
+        "campaigns/ablation_family.toml is stale: python -m sac_fmu.campaign.ablation spec > "
         "campaigns/ablation_family.toml")
     _, runs, _ = prepare(FAMILY_ABLATION_SPEC, sac_dist)
     by = {}
