@@ -32,6 +32,7 @@ SCENARIOS: dict[str, str] = {
     "forgetting": "scenarios.forgetting",
     "faults": "scenarios.faults",
     "ablation": "scenarios.ablation",
+    "disturbance": "scenarios.disturbance",
 }
 
 #: Subcommands provided by other modules of this package: module name ->
@@ -57,6 +58,7 @@ _SCENARIO_HELP = {
     "forgetting": "J improvement against forgetting factor and travel speed",
     "faults": "stuck sensor, bias step, actuator saturation, arm switch mid-run",
     "ablation": "the paper preset to the defaults, one addition at a time, and leave-one-out",
+    "disturbance": "floor vibration and probe touches at rest and in travel: power vs feed-forward",
 }
 
 

@@ -58,7 +58,9 @@ import numpy as np
 from plant_models import PRESETS as ARM_PRESETS
 from plant_models import PlantParameters, linear_model
 
-__all__ = ["LQGDesign", "FixedLQG", "discretise_with_delay", "tune_design"]
+__all__ = ["LQGDesign", "FixedLQG", "discretise_with_delay", "tune_design", "OracleDesign",
+           "PlantOracle", "FeedForward", "coupling_model", "oracle_gains",
+           "ORACLE_FLOOR_NOISE"]
 
 
 @dataclass(frozen=True)
@@ -345,3 +347,328 @@ def tune_design(program, arm_preset: str = "mid", seed: int = 0,
     near = [d for jm, d in ok if jm >= top - tie_tolerance]
     best = min(near, key=lambda d: (d.input_noise, -d.control_weight))
     return best, trials
+
+
+# ------------------------------------------------------------------ the plant oracle
+#: Rms of the floor vibration per sample as white noise of the same in-band
+#: level (m/s^2): 0.03 m/s^2 over 5-80 Hz is 0.03^2 / 75 (m/s^2)^2/Hz; white
+#: noise over 0-200 Hz with that density has 0.03 sqrt(200 / 75) rms.
+ORACLE_FLOOR_NOISE: float = 0.03 * math.sqrt(200.0 / 75.0)
+
+
+@dataclass(frozen=True)
+class OracleDesign:
+    """Design parameters of the plant oracle (:class:`PlantOracle`).
+
+    Attributes
+    ----------
+    control_weight : float
+        Relative weight ``w`` of ``u_c^2`` in the LQ cost: ``r = w sum_i g_i^2``
+        (``g_i`` the impulse response of the design model, summed to infinity
+        by a Lyapunov equation); > 0.
+    velocity_weight : float
+        Relative weight ``w_v`` of the carriage velocity's deviation from
+        the feed-forward's own motion, ``q_v = w_v (S w_s / g)^2`` (``S`` the
+        accelerometer sensitivity, ``w_s`` the servo frequency: the signal a
+        velocity error makes through the servo's acceleration); >= 0.  0:
+        the plain LQ servo about the reference's steady state.
+    input_noise : float
+        Standard deviation of the white input disturbance on the command in
+        the Kalman model (V, > 0): the model errors the oracle still has
+        (drive coupling switched between designs, extension on a grid).
+    floor_noise : float
+        Standard deviation per sample of the base acceleration in the Kalman
+        model (m/s^2, >= 0), entering through the plant's own disturbance
+        input (:func:`plant_models.cmm_plant.disturbance_matrix`); default
+        :data:`ORACLE_FLOOR_NOISE`, the floor vibration's in-band level.
+    bias_noise : float
+        Standard deviation of the sensor-bias random walk per sample (V, > 0).
+    computation_delay : int
+        Samples between the measurement and the command's application
+        (1: the interface's exchange, ``y(t_k)`` in, ``u(t_k)`` applied over
+        ``[t_k + h, t_k + 2h]``; 0: applied at once); >= 0.
+    extension_step : float
+        Grid of the arm extension the designs are made on (>= 0, <= 1): the
+        plant's current extension rounded to it; 0 (default): the exact
+        extension.  A grid of 0.01 (mode frequencies within 0.3% of the
+        plant's) already destabilises the loop on some family plants: at the
+        weights that perform, a lightly damped higher mode (half-power
+        bandwidth 2 zeta = 1%) is controlled with a phase that such an error
+        turns.
+    sample_period : float
+        Sample period (s, > 0).
+    u_min, u_max : float
+        Saturation of the command (V).
+    """
+
+    control_weight: float = 0.1
+    velocity_weight: float = 0.0
+    input_noise: float = 0.01
+    floor_noise: float = ORACLE_FLOOR_NOISE
+    bias_noise: float = 1e-4
+    computation_delay: int = 1
+    extension_step: float = 0.0
+    sample_period: float = 0.0025
+    u_min: float = -10.0
+    u_max: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("control_weight", "input_noise", "bias_noise", "sample_period"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
+                                           and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("floor_noise", "velocity_weight", "extension_step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
+                                           and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.extension_step > 1:
+            raise ValueError(f"extension_step must be in [0, 1], got {self.extension_step!r}")
+        d = self.computation_delay
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            raise ValueError(f"computation_delay must be an integer >= 0, got {d!r}")
+        if not self.u_min < self.u_max:
+            raise ValueError(f"u_min must be < u_max, got u_min = {self.u_min}, "
+                             f"u_max = {self.u_max}")
+
+
+def coupling_model(params: PlantParameters, extension: float, coupling: float
+                   ) -> tuple[control.StateSpace, np.ndarray]:
+    """Linear model at one extension and drive coupling, and its disturbance inputs.
+
+    As :func:`plant_models.linear_model` (position left out, no delay), for
+    any drive coupling ``c`` in [0, 1].
+
+    Returns
+    -------
+    sys : control.StateSpace
+        From the command (V) to the noiseless signal before bias (V); state
+        ``[v, a_c, q_1, q_1', ..., z_{N/2}']``.
+    Bd : ndarray, shape (n, 2)
+        Continuous input matrix of ``base_acceleration`` (m/s^2) and
+        ``probe_force`` (N), same state.
+    """
+    from plant_models.cmm_plant import continuous_matrices, disturbance_matrix
+
+    A, B, C = continuous_matrices(params, extension, coupling)
+    Bd = disturbance_matrix(params, extension, coupling)
+    return control.ss(A[1:, 1:], B[1:], C[:, 1:], np.zeros((1, 1))), Bd[1:]
+
+
+def oracle_gains(params: PlantParameters, design: OracleDesign, extension: float,
+                 coupling: float) -> dict[str, Any]:
+    """The oracle's design at one extension and coupling (see :class:`PlantOracle`).
+
+    Returns
+    -------
+    dict
+        ``A`` (N, N), ``B`` (N,), ``C`` (N,): the discrete model with the
+        delays (:func:`discretise_with_delay`, ``tau = servo_delay +
+        computation_delay h``); ``Aa``, ``Ba``, ``Ca``, ``M`` (N + 1): the
+        bias-augmented Kalman model and its filtered-form gain; ``Kd``,
+        ``Kz`` (N,): LQ gains on the deviation from the feed-forward's model
+        trajectory and on that trajectory's distance from the steady state;
+        ``xs`` (N,): steady state per volt of command; ``poles``: closed-loop
+        poles of the regulator (``A - B K`` on ``delta``; the free ``z``
+        adds the open-loop poles); ``gain_energy``: ``sum g_i^2`` (V^2/V^2).
+    """
+    import scipy.linalg
+
+    h = design.sample_period
+    sys_c, Bd = coupling_model(params, extension, coupling)
+    A, B, C = discretise_with_delay(sys_c, h, params.servo_delay + design.computation_delay * h)
+    N, n = A.shape[0], sys_c.nstates
+    # floor vibration held over a sample: G_b = int_0^h e^{A s} ds B_d[:, 0]
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = np.asarray(sys_c.A)
+    aug[:n, n] = Bd[:, 0]
+    gb = np.zeros(N)
+    gb[:n] = scipy.linalg.expm(aug * h)[:n, n]
+    # sum_i g_i^2 = B' W B, W = A' W A + C' C
+    W = scipy.linalg.solve_discrete_lyapunov(A.T, C.T @ C)
+    energy = float(B[:, 0] @ W @ B[:, 0])
+    r = design.control_weight * energy
+    # state [delta; z]: delta = X - X_ff (the correction's effect), z = X_ff - X_s(u_ff)
+    # (the feed-forward's own transient); y = C (z + delta); v_delta = delta[0]
+    # cost sum (C (z + delta))^2 + q_v v_delta^2 + r u_c^2
+    Cz = np.hstack([C, C])
+    Q = Cz.T @ Cz
+    ws = 2.0 * math.pi * params.servo_frequency
+    Q[0, 0] += design.velocity_weight * (params.accelerometer_sensitivity * ws
+                                         / 9.80665) ** 2
+    A2 = scipy.linalg.block_diag(A, A)
+    B2 = np.vstack([B, np.zeros_like(B)])
+    K, _, poles = control.dlqr(A2, B2, 0.5 * (Q + Q.T), np.array([[r]]))
+    K = np.asarray(K)[0]
+    xs = np.linalg.solve(np.eye(N) - A, B[:, 0])
+    # Kalman filter on [X, b]: input disturbance through B, floor through G_b, bias walk
+    Aa = np.zeros((N + 1, N + 1))
+    Aa[:N, :N] = A
+    Aa[N, N] = 1.0
+    Ga = np.zeros((N + 1, 3))
+    Ga[:N, 0] = B[:, 0]
+    Ga[:N, 1] = gb
+    Ga[N, 2] = 1.0
+    Ca = np.concatenate([C[0], [1.0]])[None, :]
+    QN = Ga @ np.diag([design.input_noise ** 2, design.floor_noise ** 2,
+                       design.bias_noise ** 2]) @ Ga.T
+    RN = np.array([[max(params.noise_std, 1e-9) ** 2]])
+    # process noise G Q G^T, symmetrised (python-control checks symmetry exactly)
+    _, P, _ = control.dlqe(Aa, np.eye(N + 1), Ca, 0.5 * (QN + QN.T), RN)
+    P = np.asarray(P)
+    M = (P @ Ca.T / float((Ca @ P @ Ca.T + RN)[0, 0]))[:, 0]
+    return {"A": A, "B": B[:, 0], "C": C[0], "Aa": Aa, "Ba": np.concatenate([B[:, 0], [0.0]]),
+            "Ca": Ca[0], "M": M, "Kd": K[:N], "Kz": K[N:], "xs": xs, "N": N,
+            "poles": np.asarray(poles), "gain_energy": energy}
+
+
+class PlantOracle:
+    """LQG that knows the plant: designed on its true linear model, re-designed as it changes.
+
+    At every sample the design model is the plant's own linear model
+    (:func:`coupling_model`) at the plant's *current* arm extension (the
+    schedule the plant runs, on the grid ``extension_step``) and at the drive
+    coupling ``c(v_ff)`` of the feed-forward's own carriage velocity (snapped
+    to 0, 1/2 or 1), with the exact servo delay, the anti-aliasing filter and every
+    mode, plus the exchange's ``computation_delay`` samples.  Designs are
+    cached per ``(extension, c)``; the state estimate is carried over (the
+    state layout does not change).
+
+    It rides on the controller's own feed-forward: ``u = u_ff + u_c`` with
+    ``u_ff`` the controller's reference rule (moving average over
+    ``shaping_samples``, eq. 15: :class:`controller.supervision.ReferenceRule`,
+    what the controller FMU commands with ``enable_control = false``).  The
+    oracle runs the design model under ``u_ff`` alone (``X_ff``, exact: no
+    noise) beside its Kalman estimate ``X(k|k)`` of the plant (current form,
+    bias state; the plant's true measurement noise, the floor vibration
+    through the plant's base-acceleration input, a small input disturbance),
+    and ``u_c = -K_d (X(k|k) - X_ff) - K_z (X_ff - X_s(u_ff))``, the LQ
+    optimum (:func:`oracle_gains`) of ``sum y^2 + q_v (v - v_ff)^2 + r u_c^2``
+    for a feed-forward held from now on.  With ``velocity_weight`` 0 this is
+    the LQ servo of :class:`FixedLQG` (``u_c = -K (X - X_s)``).
+
+    Parameters
+    ----------
+    plant : PlantParameters
+        The plant (its true parameters).
+    design : OracleDesign, optional
+    extension : ndarray, shape (N,), optional
+        Arm extension per sample, as the plant runs it (default: held at
+        ``plant.arm_extension``).
+    controller_params : ControllerParameters, optional
+        Whose feed-forward to ride on (default: the controller defaults).
+    """
+
+    def __init__(self, plant: PlantParameters, design: OracleDesign | None = None,
+                 extension: np.ndarray | None = None, controller_params: Any = None):
+        from controller import ControllerParameters
+        from controller.supervision import ReferenceRule
+
+        self.plant = plant
+        self.design = OracleDesign() if design is None else design
+        self.extension = None if extension is None else [float(v) for v in extension]
+        cp = ControllerParameters() if controller_params is None else controller_params
+        self.reference = ReferenceRule(cp)
+        self._designs: dict[tuple[float, float], dict[str, Any]] = {}
+        self._k = 0
+        self._xp: np.ndarray | None = None
+        self._xff: np.ndarray | None = None
+
+    @property
+    def designs_made(self) -> int:
+        """Number of designs computed so far."""
+        return len(self._designs)
+
+    def _design_at(self, extension: float, c: float) -> dict[str, Any]:
+        step = self.design.extension_step
+        e = extension if step == 0 else min(1.0, max(0.0, round(round(extension / step) * step,
+                                                                 12)))
+        key = (e, c)
+        d = self._designs.get(key)
+        if d is None:
+            d = oracle_gains(self.plant, self.design, e, c)
+            self._designs[key] = d
+        return d
+
+    def _coupling(self) -> float:
+        """Drive coupling of the feed-forward's own velocity ``v_ff``, snapped to 0, 1/2, 1.
+
+        ``c(v_ff)`` of the design model driven by the feed-forward alone (exact,
+        no noise): 1 moving +X, 0 moving -X, 1/2 at rest.  Not the estimated
+        velocity: at rest the correction moves the carriage by a few mm/s either
+        way, where the plant's ``c(v)`` switches between 0 and 1 within each
+        vibration period, and designs chosen from it would switch with it.
+        """
+        if self._xff is None:
+            return 0.5
+        from plant_models.cmm_plant import direction_coupling
+
+        c = direction_coupling(float(self._xff[0]), self.plant.direction_velocity)
+        return 0.0 if c < 1 / 3 else (1.0 if c > 2 / 3 else 0.5)
+
+    def step(self, y: float, u_ref: float, direction: int) -> dict[str, Any]:
+        """One sample: ``y(t_k)`` and the reference in, ``u(t_k)`` out.
+
+        Parameters
+        ----------
+        y : float
+            Measured vibration (V).
+        u_ref : float
+            Reference command (V).
+        direction : int
+            Ignored (the oracle knows the coupling from its state).
+
+        Returns
+        -------
+        dict
+            ``u``, ``u_s`` (the feed-forward ``u_ff``), ``u_c`` (V), ``mode`` (1).
+        """
+        k = self._k
+        e = self.plant.arm_extension if self.extension is None else \
+            self.extension[min(k, len(self.extension) - 1)]
+        d = self._design_at(e, self._coupling())
+        N = d["N"]
+        if self._xp is None:
+            self._xp = np.zeros(N + 1)
+            self._xff = np.zeros(N)
+        xp = self._xp
+        # x(k|k) = x(k|k-1) + M (y - C_a x(k|k-1))
+        xf = xp + d["M"] * (y - float(d["Ca"] @ xp))
+        u_ff = self.reference.update(u_ref)
+        # u_c = -K_d (X - X_ff) - K_z (X_ff - X_s(u_ff))
+        xff = self._xff
+        u_c = -float(d["Kd"] @ (xf[:N] - xff)) - float(d["Kz"] @ (xff - d["xs"] * u_ff))
+        u = min(max(u_ff + u_c, self.design.u_min), self.design.u_max)
+        self._xp = d["Aa"] @ xf + d["Ba"] * u
+        self._xff = d["A"] @ xff + d["B"] * u_ff
+        self._k = k + 1
+        return {"u": u, "u_s": u_ff, "u_c": u - u_ff, "mode": 1}
+
+
+class FeedForward:
+    """The controller's feed-forward alone, with the ``step`` interface.
+
+    ``u = sat(u_s)``, ``u_s`` from the controller's reference rule
+    (:class:`controller.supervision.ReferenceRule`): the same commands as the
+    controller with ``enable_control = false`` (which adds nothing to
+    ``u_s``), without its identification running alongside.
+
+    Parameters
+    ----------
+    controller_params : ControllerParameters, optional
+        Default: the controller defaults.
+    """
+
+    def __init__(self, controller_params: Any = None):
+        from controller import ControllerParameters
+        from controller.supervision import ReferenceRule
+
+        self.params = ControllerParameters() if controller_params is None else controller_params
+        self.reference = ReferenceRule(self.params)
+
+    def step(self, y: float, u_ref: float, direction: int) -> dict[str, Any]:
+        """One sample; returns ``u``, ``u_s``, ``u_c`` (0) and ``mode`` (0)."""
+        u_s = self.reference.update(u_ref)
+        u = min(max(u_s, self.params.u_min), self.params.u_max)
+        return {"u": u, "u_s": u_s, "u_c": u - u_s, "mode": 0}

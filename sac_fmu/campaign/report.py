@@ -20,7 +20,7 @@ from .runner import METRIC_COLUMNS
 from .spec import RunSpec
 
 __all__ = ["result_rows", "write_csv", "write_parquet", "distribution", "write_summary",
-           "QUANTILES"]
+           "write_disturbance_summary", "QUANTILES"]
 
 #: Quantiles of the summary's distribution table (besides the minimum).
 QUANTILES: tuple[float, ...] = (0.05, 0.10, 0.50)
@@ -137,6 +137,9 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
                   rows: Sequence[dict], elapsed: float | None = None, worst: int = 8,
                   plots: bool = True, dist: str | None = None) -> str:
     """Write ``summary.md`` (and the plots) for the rows of a campaign; return the text."""
+    if any(r.get("segment") for r in rows):
+        return write_disturbance_summary(out, name, spec_path, runs, rows, elapsed, worst,
+                                         plots, dist)
     ok = [r for r in rows if r["status"] == "ok"]
     failed = [r for r in rows if r["status"] != "ok"]
     n_runs = len({r["run"] for r in rows})
@@ -203,6 +206,100 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
         names = _plots(out, ok, [c for c in (runs[0].labels if runs else {})
                                  if c != "plant_index"])
         lines += ["", "## Plots", ""] + [f"![{n}]({n})" for n in names]
+    text = "\n".join(lines) + "\n"
+    (Path(out) / "summary.md").write_text(text)
+    return text
+
+
+def write_disturbance_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
+                              rows: Sequence[dict], elapsed: float | None = None,
+                              worst: int = 8, plots: bool = True, dist: str | None = None) -> str:
+    """``summary.md`` (and ``reduction_ecdf.png``) of a ``[disturbance]`` campaign.
+
+    Rows are 1-s windows (``segment`` rest or travel); the reduction is
+    ``1 - P_with / P_ff`` against the same controller FMU with
+    ``enable_control = false``; the safety bound is ``P_with <= 1.1 P_ff``.
+    """
+    ok = [r for r in rows if r["status"] == "ok"]
+    failed = [r for r in rows if r["status"] != "ok"]
+    n_runs = len({r["run"] for r in rows})
+    lines = [f"# Campaign `{name}` (disturbance)", "",
+             f"Spec `{spec_path}`: {len(runs)} runs, {n_runs} recorded, "
+             f"{len({r['run'] for r in failed})} failed; {len(ok)} window rows."]
+    if elapsed is not None:
+        lines[-1] += f" This execution: {elapsed:.1f} s."
+    lines += ["", "Vibration power P = var(y) in 1-s windows at rest and at constant speed "
+              "under floor vibration and probe touches (the `disturbance` scenario); "
+              "reduction = 1 - P_with / P_ff, P_ff: the same controller FMU with "
+              "enable_control = false. Safety bound per window: P_with <= 1.1 P_ff.", "",
+              "## Distribution over windows", ""]
+    tab = []
+    for phase in ("cold", "warm", "all"):
+        for seg in ("rest", "travel", "all"):
+            sel = [r for r in ok if (phase == "all" or r["phase"] == phase)
+                   and (seg == "all" or r["segment"] == seg)]
+            if not sel:
+                continue
+            d = distribution(r["reduction"] for r in sel)
+            bad = sum(1 for r in sel if not r["bound_ok"])
+            tab.append([phase, seg, d["n"], _pct(d["min"]), _pct(d["p5"]), _pct(d["p10"]),
+                        _pct(d["p50"]), bad])
+    lines += _md(["cycles", "windows", "n", "min", "p5", "p10", "median",
+                  "P_with > 1.1 P_ff"], tab)
+    by_plant: dict[str, list[float]] = {}
+    for r in ok:
+        by_plant.setdefault(r["run"], []).append(r["reduction"])
+    med = [float(np.median(v)) for v in by_plant.values()]
+    if med:
+        d = distribution(med)
+        lim = sum(int(r["limit_samples"]) for r in ok)
+        lines += ["", f"Per-run median reduction: min {_pct(d['min'])}, p10 {_pct(d['p10'])}, "
+                  f"median {_pct(d['p50'])} over {d['n']} runs. Samples with the correction "
+                  f"at its limit in the windows: {lim} of {400 * len(ok)} "
+                  f"({100 * lim / (400 * len(ok)):.2f}%).", "",
+                  "## Worst windows", "", "The lowest reduction (one window per run); each "
+                  "command reruns that run alone.", ""]
+        first: dict[str, dict] = {}
+        for r in sorted(ok, key=lambda r: r["reduction"] if np.isfinite(r["reduction"])
+                        else -math.inf):
+            first.setdefault(r["run"], r)
+        label_cols = [c for c in runs[0].labels] if runs else []
+        wrows = []
+        for r in list(first.values())[:worst]:
+            params = ", ".join(f"{c}={_short(r.get(c))}" for c in label_cols)
+            wrows.append([r["run"], f"{r['event']} c{r['cycle']}", _pct(r["reduction"]),
+                          f"{r['P_with'] / r['P_ff']:.2f}", params,
+                          f"`{reproduce_command(spec_path, r['run'], dist)}`"])
+        lines += _md(["run", "window", "reduction", "P_with/P_ff", "parameters", "reproduce"],
+                     wrows)
+    if failed:
+        lines += ["", "## Failed runs", ""]
+        lines += _md(["run", "status", "reproduce"],
+                     [[r["run"], r["status"].replace("|", "/"),
+                       f"`{reproduce_command(spec_path, r['run'], dist)}`"] for r in failed])
+    if plots and ok:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for phase in ("cold", "warm"):
+            for seg in ("rest", "travel"):
+                v = np.sort([100 * r["reduction"] for r in ok if r["phase"] == phase
+                             and r["segment"] == seg and np.isfinite(r["reduction"])])
+                if v.size:
+                    ax.step(v, np.arange(1, v.size + 1) / v.size, where="post",
+                            label=f"{phase}, {seg}")
+        ax.axvline(-10, color="r", lw=0.8, label="safety bound (1.1 x)")
+        ax.set(xlabel="power reduction against the feed-forward (%)",
+               ylabel="fraction of windows", xlim=(-100, 100))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(Path(out) / "reduction_ecdf.png", dpi=90)
+        plt.close(fig)
+        lines += ["", "## Plots", "", "![reduction_ecdf.png](reduction_ecdf.png)"]
     text = "\n".join(lines) + "\n"
     (Path(out) / "summary.md").write_text(text)
     return text

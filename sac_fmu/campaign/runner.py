@@ -29,6 +29,19 @@ final value over the run, held over blocks of ``drift_step`` seconds (0.1 s:
 each new value rediscretises the plant, so it is not changed every sample),
 each block at the linear value of its middle.
 
+A run of a ``[disturbance]`` campaign (``config["disturbance"]``) co-simulates
+instead ``ff`` and ``with`` under the structural disturbances of the
+``disturbance`` scenario (:mod:`scenarios.disturbance`: band-limited floor
+vibration of ``floor_rms`` on the plant FMU's ``base_acceleration``, seeded
+by the run's noise seed, and one ``touch_force`` probe touch in the middle
+of every segment on ``probe_force``) and gives one row per cycle and 1-s
+window at rest or at constant speed: ``event`` (the window's label),
+``segment`` (``rest`` or ``travel``), ``P_ff`` and ``P_with`` (vibration
+power, V^2), ``reduction`` (``1 - P_with / P_ff``), ``bound_ok``
+(``P_with <= 1.1 P_ff``, the safety bound per window) and
+``limit_samples`` (samples in the window with the correction at its limit);
+the J columns are empty.
+
 The function never raises for a failed run: an FMI error, a timeout, a
 non-finite output or any other exception is returned as the run's status.
 """
@@ -188,8 +201,71 @@ def execute_run(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
             "ramp_samples": ramp, "rows": rows}
 
 
+def _simulate_disturbance(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
+                          t0: float) -> tuple[list[dict], None]:
+    """The ``[disturbance]`` run: ``ff`` and ``with`` under the disturbances, rows per window."""
+    from scenarios import disturbance as D
+    from scenarios.closed_loop import repeat_program
+    from scenarios.motion import MotionProgram
+
+    master = _master()
+    m = config["motion"]
+    dcfg = config["disturbance"]
+    cvals = dict(config["controller"])
+    h = float(cvals["sample_period"])
+    one = MotionProgram.standard(speed=m["speed"], move=m["move"], rest=m["rest"],
+                                 lead=m["lead"], sample_period=h)
+    cycles = int(config["cycles"])
+    prog, _ = repeat_program(one, cycles)
+    n1, n = len(one.u_ref), len(prog.u_ref)
+    plant_start = dict(config["plant"])
+    seed = int(plant_start.get("seed", 0))
+    ab = D.floor_vibration(n, h, seed, rms=float(dcfg["floor_rms"])).tolist()
+    pf = np.tile(D.probe_touches(one, float(dcfg["touch_force"])), cycles).tolist()
+    drift = {name: (float(plant_start[name]), float(end))
+             for name, end in config.get("drift", {}).items()}
+    every = int(round(float(config.get("drift_step", 0.1)) / h))
+    stepper = _Stepper(drift, n, every, t0 + float(config["timeout"]))
+    plant_path = Path(fmu_paths["plant"])
+    ctrl_path = Path(fmu_paths["controller"])
+
+    def closed(values: Mapping[str, Any], label: str) -> dict:
+        with master.FmuInstance(plant_path, "plant", plant_start) as p, \
+                master.FmuInstance(ctrl_path, "sac", values) as c:
+            port = p.port(["base_acceleration", "probe_force"])
+
+            def on_step(k: int, plant, controller) -> None:
+                stepper(k, plant, controller)
+                port.set((ab[k], pf[k]))
+
+            r = master.closed_loop(p, c, prog.u_ref, prog.direction, h, record=("u_c",),
+                                  on_step=on_step)
+        _check_finite(label, r)
+        return r
+
+    ff = closed({**cvals, "enable_control": False}, "feed-forward")
+    with_ = closed(cvals, "with control")
+    limit = float(cvals["correction_limit"])
+    at_limit = np.abs(with_["u_c"]) >= limit * (1.0 - 1e-9)
+    rows = []
+    for c in range(cycles):
+        for label, a, b in D.windows(one):
+            a, b = a + c * n1, b + c * n1
+            p_ff = float(np.var(ff["y"][a:b]))
+            p_with = float(np.var(with_["y"][a:b]))
+            rows.append({"event": label, "cycle": c + 1, "phase": "cold" if c == 0 else "warm",
+                         "segment": "rest" if label.startswith("rest") else "travel",
+                         "P_ff": p_ff, "P_with": p_with,
+                         "reduction": 1.0 - p_with / p_ff if p_ff > 0 else float("nan"),
+                         "bound_ok": bool(p_with <= 1.1 * p_ff),
+                         "limit_samples": int(np.count_nonzero(at_limit[a:b]))})
+    return rows, None
+
+
 def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
               t0: float) -> tuple[list[dict], int]:
+    if "disturbance" in config:
+        return _simulate_disturbance(config, fmu_paths, t0)
     from scenarios.closed_loop import repeat_program
     from scenarios.metrics import EVENT_NAMES, J_SAMPLES, compare_runs, improvement
     from scenarios.motion import MotionProgram

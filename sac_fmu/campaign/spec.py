@@ -53,7 +53,9 @@ _CAMPAIGN_KEYS = {"name": str, "description": str, "plant_fmu": str, "cycles": i
                   "drift_step": float, "kind": str}
 _MOTION_KEYS = ("speed", "move", "rest", "lead")
 _BASELINE_KEYS = ("ramp_samples", "max_delay")
-_SECTIONS = ("campaign", "motion", "baseline", "controller", "plant", "fault")
+_SECTIONS = ("campaign", "motion", "baseline", "controller", "plant", "fault", "disturbance")
+#: Keys of ``[disturbance]`` and their defaults (the ``disturbance`` scenario's).
+_DISTURBANCE_DEFAULTS = {"floor_rms": 0.03, "touch_force": 5.0, "hold_extension": True}
 _FAULT_KEYS = ("kind", "cycle")
 #: Faults a campaign can inject (:func:`scenarios.faults.faults_for`, timed on
 #: start(+X) of the fault cycle).
@@ -204,6 +206,9 @@ class CampaignSpec:
         Faults injected (a grid; empty: none).
     fault_cycle : int
         Cycle (1-based) of the fault.
+    disturbance : dict or None
+        ``[disturbance]``: ``floor_rms`` (m/s^2), ``touch_force`` (N),
+        ``hold_extension`` (bool); None: a motion (J per event) campaign.
     """
 
     path: Path
@@ -224,6 +229,7 @@ class CampaignSpec:
     ramp_max_delay: float = 0.1
     faults: tuple = ()
     fault_cycle: int = 3
+    disturbance: dict | None = None
 
 
 def _num(where: str, v: Any, kind: type) -> Any:
@@ -365,6 +371,10 @@ def load_spec(path: Path | str) -> CampaignSpec:
     if fault and not (isinstance(fault_cycle, int) and 1 <= fault_cycle < cycles):
         raise SpecError(f"[fault] cycle must be an integer in [1, cycles - 1] = [1, {cycles - 1}]"
                         f" (a cycle after the fault is measured), got {fault_cycle!r}")
+    disturbance = _parse_disturbance(doc["disturbance"]) if "disturbance" in doc else None
+    if disturbance is not None and kinds:
+        raise SpecError("[fault] and [disturbance] cannot be combined: a disturbance campaign "
+                        "measures vibration power in windows, a fault campaign J per event")
     has_random = any(isinstance(v, Distribution) for v in plant.values())
     plants = c.get("plants", 1)
     if plants < 1:
@@ -379,7 +389,25 @@ def load_spec(path: Path | str) -> CampaignSpec:
         drift_step=drift_step, motion=motion, controller=controller, plant=plant,
         controller_preset=preset, ramp_samples=ramps, ramp_max_delay=max_delay,
         faults=tuple(kinds),
-        fault_cycle=fault_cycle)
+        fault_cycle=fault_cycle, disturbance=disturbance)
+
+
+def _parse_disturbance(table: Mapping[str, Any]) -> dict:
+    """``[disturbance]`` checked, with the scenario's defaults filled in."""
+    out = dict(_DISTURBANCE_DEFAULTS)
+    for k, v in table.items():
+        if k not in _DISTURBANCE_DEFAULTS:
+            raise _unknown("[disturbance]", k, list(_DISTURBANCE_DEFAULTS))
+        if k == "hold_extension":
+            if not isinstance(v, bool):
+                raise SpecError(f"[disturbance] hold_extension must be true or false, got {v!r}")
+            out[k] = v
+            continue
+        x = _num(f"[disturbance] {k}", v, float)
+        if not (math.isfinite(x) and x >= 0):
+            raise SpecError(f"[disturbance] {k} must be a finite number >= 0, got {v!r}")
+        out[k] = float(x)
+    return out
 
 
 # ------------------------------------------------------------------ FMU variables
@@ -522,6 +550,19 @@ def plant_parameters_check(values: Mapping[str, Any]) -> None:
     from plant_models import PlantParameters
 
     PlantParameters.from_fmi(dict(values))
+
+
+def _disturbance_run(r: RunSpec, disturbance: dict) -> RunSpec:
+    """A run of a ``[disturbance]`` campaign: its config carries the disturbance (and, with
+    ``hold_extension``, no drift: the plants are drawn as in the motion campaigns, drift
+    included, and the extension is held at its start)."""
+    config = {**r.config, "disturbance": dict(disturbance)}
+    labels = dict(r.labels)
+    if disturbance["hold_extension"]:
+        for name in config["drift"]:
+            labels.pop(f"{name}_end", None)
+        config["drift"] = {}
+    return RunSpec(run_id(config), r.index, config, labels, r.swept)
 
 
 def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariables,
@@ -688,6 +729,8 @@ def expand_runs(spec: CampaignSpec, plant: FmuVariables, controller: FmuVariable
                 labels.update({f"{n}_end": v for n, v in drift.items()})
                 runs.append(RunSpec(run_id(config), len(runs), config, labels,
                                     tuple(n for _, n, _ in grids)))
+    if spec.disturbance is not None:
+        runs = [_disturbance_run(r, spec.disturbance) for r in runs]
     ids = [r.id for r in runs]
     if len(set(ids)) != len(ids):
         raise SpecError(f"{spec.path}: two runs have the same configuration (a repeated grid "
