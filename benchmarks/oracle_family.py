@@ -233,6 +233,9 @@ def _q(v: np.ndarray, ps: tuple = (0, 10, 50)) -> list[float]:
 
 def summarize(res: list[dict], weights: list[float]) -> dict:
     """p0 / p10 / median of every figure, per weight."""
+    for r in res:
+        pp = draw_family_plant(r["index"]).plant_parameters(seed=r["index"])
+        r["bias_floor"] = float(J_SAMPLES * (pp.sensor_bias ** 2 + pp.noise_std ** 2))
     out: dict[str, Any] = {"plants": len(res), "weights": weights, "per_weight": []}
     for j, w in enumerate(weights):
         s: dict[str, Any] = {"control_weight": w}
@@ -240,7 +243,11 @@ def summarize(res: list[dict], weights: list[float]) -> dict:
             ev = [e for r in res for e in r["motion"]["events"] if e["cycle"] == cyc]
             a = {k: np.array([e[k] for e in ev]) for k in ev[0] if k not in ("cycle", "event")}
             Jo = a[f"J_or{j}"]
+            # what no controller removes from J: the sensor bias and the noise, 256 (b^2 + s^2)
+            floor = np.array([r["bias_floor"] for r in res for e in r["motion"]["events"]
+                              if e["cycle"] == cyc])
             s[cyc] = {"vs_none": _q(1 - Jo / a["J_none"]), "vs_ff": _q(1 - Jo / a["J_ff"]),
+                      "floor_vs_ff": _q(1 - floor / a["J_ff"]),
                       "vs_ramp": _q(1 - Jo / a["J_ramp"]),
                       "ff_vs_none": _q(1 - a["J_ff"] / a["J_none"]),
                       "ramp_vs_none": _q(1 - a["J_ramp"] / a["J_none"]),
@@ -276,25 +283,26 @@ def format_summary(s: dict) -> str:
     pct = lambda v: " / ".join(f"{100 * x:.1f}%" for x in v)  # noqa: E731
     lines = [f"{s['plants']} plants", "",
              "| weight r/v | cycle | vs none | vs ff | vs ramp | ff vs none | ramp vs none | "
-             "max delay | delay > 100 ms |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "1 - 256 (b^2 + s^2) / J_ff | max delay | delay > 100 ms |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for w in s["per_weight"]:
         for cyc in ("cold", "warm"):
             c = w[cyc]
             lines.append(f"| {w['control_weight']} | {cyc} | {pct(c['vs_none'])} | "
                          f"{pct(c['vs_ff'])} | {pct(c['vs_ramp'])} | {pct(c['ff_vs_none'])} | "
-                         f"{pct(c['ramp_vs_none'])} | {c['delay_max_ms']:.1f} ms | "
+                         f"{pct(c['ramp_vs_none'])} | {pct(c['floor_vs_ff'])} | "
+                         f"{c['delay_max_ms']:.1f} ms | "
                          f"{c['delay_over_100ms']} of {c['events']} |")
     lines += ["", "(p0 / p10 / median of J improvements over events)", "",
               "| weight r/v | power reduction vs ff: all windows | at rest | at speed | "
-              "per-plant median | windows > 1.1 P_ff | zeta of mode 1: open / LQ (p10 / median) |",
+              "per-plant median | windows > 1.1 P_ff | zeta of mode 1, open loop (p10 / median) |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
     for w in s["per_weight"]:
         d, ph = w["disturbance"], w["physics"]
         lines.append(f"| {w['control_weight']} | {pct(d['all'])} | {pct(d['rest'])} | "
                      f"{pct(d['travel'])} | {pct(d['per_plant_median'])} | "
                      f"{d['over_1.1']} of {d['windows']} | "
-                     f"{ph['zeta_mode'][1]:.3f}, {ph['zeta_mode'][2]:.3f} / "
-                     f"{ph['zeta_closed'][1]:.3f}, {ph['zeta_closed'][2]:.3f} |")
+                     f"{ph['zeta_mode'][1]:.3f} / {ph['zeta_mode'][2]:.3f} |")
     lines += ["", "(p0 / p10 / median of the power reduction over windows)", ""]
     if "floor_reduction" in s["per_weight"][0]["physics"]:
         lines += ["| weight r/v | analytic reduction at rest (p0/p10/median) | |H_cl/H_ol| at "
@@ -338,7 +346,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--short", action="store_true", help="the disturbance program's short variant")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--from-json", type=Path, help="summarise a saved --json file, run nothing")
     a = ap.parse_args(argv)
+    if a.from_json:
+        saved = json.loads(a.from_json.read_text())
+        print(format_summary(summarize(saved["plants"], saved["summary"]["weights"])))
+        return 0
     pairs = [(float(w), float(v)) for v in a.vweights.split(",") for w in a.weights.split(",")]
     pairs += [tuple(float(x) for x in p.split("/")) for p in a.pairs.split(",") if p]
     designs = [OracleDesign(control_weight=w, velocity_weight=v, input_noise=a.input_noise)

@@ -170,7 +170,7 @@ def run_plant(pp: PlantParameters, params: Any, seed: int = 0, short: bool = Fal
 
 #: The oracle's design in this scenario (the weight chosen on the tuning plants,
 #: ``benchmarks/oracle_family.py``).
-ORACLE = {"control_weight": 0.1, "velocity_weight": 1.0}
+ORACLE = {"control_weight": 0.03, "velocity_weight": 1.0}
 #: Held-out family plants (family seed 0) of the full and of the short run.
 FAMILY_PLANTS: tuple[int, ...] = (1000, 1001, 1002, 1003)
 FAMILY_PLANTS_SHORT: tuple[int, ...] = (1000,)
