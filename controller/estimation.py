@@ -23,13 +23,14 @@ order supervisor state}``.
 """
 from __future__ import annotations
 
-from typing import Any
+import math
+from typing import Any, Callable
 
 import numpy as np
 
 from controller.identification import DDSIdentifier
 from controller.monitors import IdentifiabilityMonitor
-from controller.order import OrderSelector
+from controller.order import OrderSelector, covers, input_energy, loop_model
 from controller.parameters import ControllerParameters
 from controller.part import Part
 
@@ -114,6 +115,25 @@ class OrderSupervisor(Part):
     of the run (smallest increase, largest decrease).  Without
     ``supervise_order`` every indication is accepted at once.
 
+    Robust boundary (``order_robust``, the paper's Discussion, last point:
+    change the order only where the controller's robust boundary does not
+    cover the mismatch).  A change from the order in use ``k`` to ``j`` that
+    passed the persistence rule is then made only if, on the identifier's
+    current estimates of both orders (:func:`controller.order.covers`, the
+    closed loop of the controller on one model with the other model as
+    plant, every pole inside ``stability_margin``):
+
+    * **decrease** ``j < k``: the controller built on ARX(j) *suffices* on
+      ARX(k) (:meth:`low_suffices`: it keeps both stable and damps ARX(k)
+      within ``order_robust_ratio`` of the controller built on ARX(k)):
+      what order k models beyond j is covered by the simpler controller;
+    * **increase** ``j > k``: the controller in use (on ARX(k)) does *not*
+      suffice on ARX(j): the mismatch is outside its boundary.
+
+    A change refused counts in :attr:`vetoes`, ends the run of indications,
+    and the indications of the next ``order_window`` samples are not counted
+    (:attr:`holdoff`: the estimates the boundary judged are still in the window).
+
     Attributes
     ----------
     selector : OrderSelector
@@ -123,15 +143,21 @@ class OrderSupervisor(Part):
     streak_dir, streak_count, streak_target : int
         Direction (+1, -1, 0), length and most conservative order of the
         current run of indications.
+    changes, vetoes : int
+        Order changes made, and changes refused by the robust boundary.
+    holdoff : int
+        Samples left in which indications are not counted (after a veto).
     """
 
-    FIELDS = ("accepted", "streak_dir", "streak_count", "streak_target")
+    FIELDS = ("accepted", "streak_dir", "streak_count", "streak_target", "changes", "vetoes",
+              "holdoff")
     BLOCKS = ("selector",)
 
     def __init__(self, p: ControllerParameters) -> None:
         self.selector = OrderSelector(
             n_max=p.n_max, n_init=p.n_init, order_window=p.order_window,
             order_confidence=p.order_confidence, order_persistence=1)
+        self._p = p
         self.supervise = p.supervise_order
         self.persistence_up = p.order_persistence
         self.persistence_down = p.order_persistence_down
@@ -139,6 +165,14 @@ class OrderSupervisor(Part):
         self.streak_dir = 0
         self.streak_count = 0
         self.streak_target = p.n_init
+        self.changes = 0
+        self.vetoes = 0
+        self.holdoff = 0
+        self._ident: Callable[[], DDSIdentifier] | None = None
+
+    def bind(self, ident: Callable[[], DDSIdentifier]) -> None:
+        """Give the rule access to the identifier's estimates (``ident()`` returns it)."""
+        self._ident = ident
 
     def update(self, loss_increments: Any) -> int:
         """One sample of the loss increments (V^2, shape (n_max,)); returns the accepted order."""
@@ -150,8 +184,12 @@ class OrderSupervisor(Part):
         """Apply the order-change rule to one indication ``k_test``."""
         k = self.accepted
         if not self.supervise:
-            self.accepted = k_test
+            self._change(k_test)
             return
+        if self.holdoff > 0:
+            # after a veto the indications of one order window are not counted
+            self.holdoff -= 1
+            k_test = k
         if k_test == k:
             self.streak_dir = 0
             self.streak_count = 0
@@ -169,9 +207,62 @@ class OrderSupervisor(Part):
         need = self.persistence_up if d > 0 else self.persistence_down
         # section 2.3: accepted iff the run of consistent tests is GREATER than N_f
         if self.streak_count > need:
-            self.accepted = self.streak_target
+            target = self.streak_target
             self.streak_dir = 0
             self.streak_count = 0
+            if self._p.order_robust and self._ident is not None and not self.admits(k, target):
+                self.vetoes += 1
+                self.streak_target = k
+                self.holdoff = self._p.order_window
+                return
+            self._change(target)
+
+    def _change(self, order: int) -> None:
+        if order != self.accepted:
+            self.changes += 1
+        self.accepted = order
+
+    def admits(self, k: int, j: int) -> bool:
+        """The robust boundary's decision on a change from order ``k`` to ``j`` (see the class)."""
+        low, high = min(k, j), max(k, j)
+        suffices = self.low_suffices(low, high)
+        # decrease: made iff the lower order's controller suffices on the higher model;
+        # increase: made iff the controller in use (the lower order's) does not
+        return suffices if j < k else not suffices
+
+    def low_suffices(self, low: int, high: int) -> bool:
+        """Whether the controller on ARX(low) covers ARX(high): on the identifier's current
+        estimates, it keeps ARX(low) and ARX(high) stable within ``stability_margin``
+        and the energy of ARX(high)'s response to an input impulse under it is within
+        ``order_robust_ratio`` of that under the controller on ARX(high)
+        (:func:`controller.order.input_energy`)."""
+        p = self._p
+        ident = self._ident()
+        c_low = self._controller_on(ident, low)
+        if c_low is None:
+            return False
+        ss_low, K_low = c_low
+        ss_high = loop_model(*ident.theta(high), p.increment_model)
+        if not (covers(ss_low, ss_low[:2], K_low, p.stability_margin)
+                and covers(ss_high, ss_low[:2], K_low, p.stability_margin)):
+            return False
+        c_high = self._controller_on(ident, high)
+        e_high = math.inf if c_high is None else input_energy(ss_high, c_high[0][:2], c_high[1])
+        # E(law on ARX(low) | ARX(high)) <= ratio E(law on ARX(high) | ARX(high))
+        return input_energy(ss_high, ss_low[:2], K_low) <= p.order_robust_ratio * e_high
+
+    def _controller_on(self, ident: DDSIdentifier, order: int) -> tuple[tuple, Any] | None:
+        """(observer form on u, law gain Kx) of the controller built on ARX(order), or None."""
+        from controller.predictive import PredictiveLaw
+
+        p = self._p
+        ss = loop_model(*ident.theta(order), p.increment_model)
+        try:
+            law = PredictiveLaw(*ss, p.horizon, p.control_weight, p.control_horizon,
+                                p.relative_weight)
+        except ValueError:
+            return None
+        return (ss, law.Kx) if law.g.any() else None
 
 
 class Identifiability(Part):
@@ -275,6 +366,8 @@ class Estimator(Part):
         self._n = p.n_max
         self._history = history
         self._order = order
+        # the order rule's robust boundary reads the current estimates
+        order.bind(lambda: self.ident)
         self.estimating = False
         self.stale = False
         self.saved: dict[str, Any] | None = None

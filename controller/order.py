@@ -49,7 +49,8 @@ from scipy import stats
 from .identification import read_only
 from .validation import check_int, check_real, is_integer
 
-__all__ = ["OrderParameters", "OrderSelector"]
+__all__ = ["OrderParameters", "OrderSelector", "loop_model", "cross_loop_poles", "covers",
+           "input_energy"]
 
 
 @dataclass(frozen=True)
@@ -358,3 +359,133 @@ class OrderSelector:
         self._streak_dir = int(state["streak_dir"])
         self._streak_count = int(state["streak_count"])
         self._streak_target = int(state["streak_target"])
+
+
+# ---------------------------------------------------------------- robust boundary
+#
+# The paper's Discussion (last point) advises changing the order only where the
+# controller's robust boundary does not cover the mismatch between the model in
+# use and the plant.  The functions below give that boundary a computable form:
+# the closed loop of the *controller built on one model* (Kalman filter on its
+# observer form + predictive law) with *another model* standing for the plant.
+
+
+def loop_model(a: Any, b: Any, increment: bool) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                        NDArray[np.float64]]:
+    """Observer-form state space on ``u`` of an identified ARX(k, k-1) model.
+
+    Parameters
+    ----------
+    a, b : array_like, shape (k,)
+        ``a_1..a_k`` and ``b_0..b_{k-1}`` as identified (on ``du`` if ``increment``).
+    increment : bool
+        The model was identified on ``du``: ``A(q) y = B'(q) (1 - q^-1) u``, order k + 1.
+
+    Returns
+    -------
+    A, B, C : ndarray, shapes (n, n), (n,), (n,)
+        :func:`controller.predictive.arx_to_observer_ss` of the model on ``u``
+        (``n = k`` or ``k + 1``).
+    """
+    from .predictive import arx_to_observer_ss
+
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if increment:
+        # A(q) y = B'(q) (1 - q^-1) u : a padded with 0, b_u = b - q^-1 b
+        a = np.concatenate((a, [0.0]))
+        b = np.concatenate((b, [0.0])) - np.concatenate(([0.0], b))
+    return arx_to_observer_ss(a, b)
+
+
+def cross_loop_poles(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any) -> NDArray[np.complex128]:
+    """Closed-loop poles of the controller built on ``model`` acting on ``plant``.
+
+    The controller is the one of :class:`controller.model.ModelInUse` in its
+    steady state: the dead-beat Kalman filter of the model's observer form
+    (``x(t|t) = M x(t|t-1) + e_1 y(t)``, ``M = I - e_1 e_1^T``), the law
+    ``u(t) = -Kx x(t|t)`` (reference 0) and the time update
+    ``x(t+1|t) = A x(t|t) + B u(t)``.  With the plant
+    ``xp(t+1) = Ap xp + Bp u``, ``y = Cp xp`` the loop state ``[xp; x(t|t-1)]``
+    evolves as::
+
+        xp+ = (Ap - Bp Kx e_1 Cp) xp - Bp Kx M x
+        x+  = (A - B Kx) (e_1 Cp xp + M x)
+
+    When ``plant`` is ``model`` the poles are those of ``A - B Kx`` and n
+    observer poles at 0 (separation, dead-beat filter).
+
+    Parameters
+    ----------
+    plant : tuple (Ap, Bp, Cp)
+        State space of the model standing for the plant, shapes (np, np), (np,), (np,).
+    model : tuple (A, B)
+        Observer form of the model the controller is built on, shapes (n, n), (n,)
+        (``C = e_1``).
+    Kx : array_like, shape (n,)
+        State gain of the law (:attr:`controller.predictive.PredictiveLaw.Kx`).
+
+    Returns
+    -------
+    ndarray of complex, shape (np + n,)
+    """
+    return np.linalg.eigvals(_cross_loop_matrix(plant, model, Kx))
+
+
+def _cross_loop_matrix(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any) -> NDArray[np.float64]:
+    """The loop matrix of :func:`cross_loop_poles`, state ``[xp; x(t|t-1)]``."""
+    Ap, Bp, Cp = (np.asarray(v, dtype=float) for v in plant)
+    A, B = (np.asarray(v, dtype=float) for v in model)
+    K = np.asarray(Kx, dtype=float)
+    n, m = A.shape[0], Ap.shape[0]
+    if Ap.shape != (m, m) or Bp.shape != (m,) or Cp.shape != (m,):
+        raise ValueError(f"plant must be (Ap, Bp, Cp) of shapes (m, m), (m,), (m,), got "
+                         f"{Ap.shape}, {Bp.shape}, {Cp.shape}")
+    if A.shape != (n, n) or B.shape != (n,) or K.shape != (n,):
+        raise ValueError(f"model (A, B) and Kx must have shapes (n, n), (n,), (n,), got "
+                         f"{A.shape}, {B.shape}, {K.shape}")
+    M = np.eye(n)
+    M[0, 0] = 0.0
+    Acl = A - np.outer(B, K)
+    big = np.zeros((m + n, m + n))
+    # xp+ = (Ap - Bp Kx e_1 Cp) xp - Bp Kx M x
+    big[:m, :m] = Ap - K[0] * np.outer(Bp, Cp)
+    big[:m, m:] = -np.outer(Bp, K @ M)
+    # x+ = (A - B Kx)(e_1 Cp xp + M x)
+    big[m:, :m] = np.outer(Acl[:, 0], Cp)
+    big[m:, m:] = Acl @ M
+    return big
+
+
+def covers(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any, margin: float) -> bool:
+    """True if the controller on ``model`` keeps ``plant`` stable: every pole of
+    :func:`cross_loop_poles` inside the circle of radius ``margin`` (the robust boundary)."""
+    poles = cross_loop_poles(plant, model, Kx)
+    return bool(np.all(np.isfinite(poles)) and np.abs(poles).max() < margin)
+
+
+def input_energy(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any) -> float:
+    """Energy ``sum_t y(t)^2`` of the loop of :func:`cross_loop_poles` after a unit impulse
+    at the plant's input (a disturbance the controller sees only through y; V^2 per V^2).
+
+    ``E = b_w^T W_o b_w`` with the observability Gramian
+    ``W_o = A_cl^T W_o A_cl + c^T c`` (``scipy.linalg.solve_discrete_lyapunov``),
+    ``b_w = [Bp; 0]``, ``c = [Cp, 0]``; ``inf`` if the loop is not stable.
+
+    Returns
+    -------
+    float
+    """
+    from scipy.linalg import solve_discrete_lyapunov
+
+    Acl = _cross_loop_matrix(plant, model, Kx)
+    if not np.all(np.isfinite(Acl)) or np.abs(np.linalg.eigvals(Acl)).max() >= 1.0:
+        return math.inf
+    Ap, Bp, Cp = (np.asarray(v, dtype=float) for v in plant)
+    m = Ap.shape[0]
+    c = np.zeros(Acl.shape[0])
+    c[:m] = Cp
+    bw = np.zeros(Acl.shape[0])
+    bw[:m] = Bp
+    W = solve_discrete_lyapunov(Acl.T, np.outer(c, c))
+    return float(bw @ W @ bw)

@@ -157,6 +157,14 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("order_persistence_down", int, 100000, 1, 1000000, "sample",
        "consecutive F-test indications needed to accept an order decrease "
        "(the controller's robustness margin covers a model richer than needed)"),
+    _S("order_robust", bool, True, None, None, "",
+       "robust boundary of the order rule: a decrease only if the controller on the lower "
+       "order suffices on the higher-order estimate, an increase only if the controller in "
+       "use does not (stable within stability_margin, damping within order_robust_ratio)"),
+    _S("order_robust_ratio", float, 1.1, 1.0, None, "",
+       "a lower order's controller suffices on a higher-order estimate if the energy of "
+       "its response to an input impulse is at most this multiple of that under the "
+       "higher order's controller"),
     _S("change_window_1", int, 50, 2, 100000, "sample",
        "older window N_1 of the residual variance F-test (eqs. 12-13)"),
     _S("change_window_2", int, 50, 2, 100000, "sample",
@@ -298,6 +306,8 @@ class ControllerParameters:
     control_weight: float = _default("control_weight")
     order_persistence: int = _default("order_persistence")
     order_persistence_down: int = _default("order_persistence_down")
+    order_robust: bool = _default("order_robust")
+    order_robust_ratio: float = _default("order_robust_ratio")
     change_window_1: int = _default("change_window_1")
     change_window_2: int = _default("change_window_2")
     change_f_alpha: float = _default("change_f_alpha")
@@ -443,6 +453,8 @@ _PAPER_VALUES: dict[str, Any] = dict(
     # item 4: supervision; N_f = 3 in both directions ("greater than N_f")
     order_persistence=3,
     order_persistence_down=3,
+    # the robust boundary of the order rule is this project's addition
+    order_robust=False,
     change_window_1=50,
     change_window_2=50,
     change_f_alpha=2.73,

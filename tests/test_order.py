@@ -10,7 +10,8 @@ import pytest
 from scipy import stats
 
 from controller.identification import DDSIdentifier
-from controller.order import OrderParameters, OrderSelector
+from controller.order import (OrderParameters, OrderSelector, covers, cross_loop_poles,
+                              loop_model)
 from sac_fmu.testing.arx import B_OF, N_WINDOW, run_orders, simulate_switching_arx
 from sac_fmu.testing.arx import arx_poly as _poly
 from sac_fmu.testing.plant_order import (H, MOVE, MOVES, arx_losses,
@@ -157,6 +158,188 @@ def test_non_finite_or_misshaped_increments_rejected_without_state_change():
     after = sel.get_state()
     for key in before:
         assert np.array_equal(np.asarray(before[key]), np.asarray(after[key])), key
+
+
+# ------------------------------------------------------------- robust boundary
+
+
+def _stable_arx(rng, k, r=(0.5, 0.95)):
+    """A random stable ARX(k, k-1): k poles (complex pairs, one real if k is odd)."""
+    rad = rng.uniform(*r, size=k // 2)
+    ang = rng.uniform(0.2, 2.5, size=k // 2)
+    poles = np.concatenate([rad * np.exp(1j * ang), rad * np.exp(-1j * ang)])
+    if k % 2:
+        poles = np.append(poles, rng.uniform(-0.8, 0.8))
+    return np.real(np.poly(poles))[1:], 0.1 * rng.normal(size=k)
+
+
+def _control_loop_poles(plant, model, Kx):
+    """Second implementation with python-control: the controller (dead-beat filter on the
+    model's observer form + law) as a discrete system y -> u, in positive feedback."""
+    control = pytest.importorskip("control")
+    A, B = model
+    n = A.shape[0]
+    M = np.eye(n)
+    M[0, 0] = 0.0
+    e1 = np.zeros(n)
+    e1[0] = 1.0
+    Acl = A - np.outer(B, Kx)
+    ctrl = control.ss(Acl @ M, (Acl @ e1)[:, None], -(Kx @ M)[None, :],
+                      np.array([[-Kx[0]]]), dt=1)
+    Ap, Bp, Cp = plant
+    pl = control.ss(Ap, Bp[:, None], Cp[None, :], np.zeros((1, 1)), dt=1)
+    return control.feedback(pl, ctrl, sign=+1).poles()
+
+
+@pytest.mark.parametrize("k, j, inc", [(4, 4, True), (2, 6, True), (6, 3, False), (5, 8, True)])
+def test_cross_loop_poles_against_python_control(k, j, inc):
+    from controller.predictive import PredictiveLaw
+
+    rng = np.random.default_rng(100 + k + j)
+    model = loop_model(*_stable_arx(rng, k), inc)
+    plant = loop_model(*_stable_arx(rng, j), inc)
+    law = PredictiveLaw(*model, 20, 3.0, 5, True)
+    got = np.sort_complex(cross_loop_poles(plant, model[:2], law.Kx))
+    ref = np.sort_complex(_control_loop_poles(plant, model[:2], law.Kx))
+    # compared as characteristic polynomials (the dead-beat zeros are multiple roots)
+    np.testing.assert_allclose(np.poly(got).real, np.poly(ref).real, atol=1e-9)
+
+
+def test_cross_loop_on_its_own_model_is_law_poles_plus_dead_beat_filter():
+    """Analytic case: plant = model gives eig(A - B Kx) and n filter poles at 0."""
+    from controller.predictive import PredictiveLaw
+
+    rng = np.random.default_rng(7)
+    model = loop_model(*_stable_arx(rng, 6), True)
+    law = PredictiveLaw(*model, 20, 3.0, 5, True)
+    n = model[0].shape[0]
+    got = np.poly(cross_loop_poles(model, model[:2], law.Kx)).real
+    ref = np.poly(np.concatenate([law.closed_loop_poles(), np.zeros(n)])).real
+    np.testing.assert_allclose(got, ref, atol=1e-10)
+    assert covers(model, model[:2], law.Kx, 0.995) == law.is_stable(0.995)
+
+
+class _FixedEstimates:
+    """Stands for the identifier: ``theta(k)`` returns a given model per order."""
+
+    def __init__(self, models):
+        self.models = models
+
+    def theta(self, k):
+        return self.models[k]
+
+
+def _supervisor(models, **kw):
+    from controller.estimation import OrderSupervisor
+    from controller.parameters import ControllerParameters
+
+    p = ControllerParameters(n_max=8, n_init=kw.pop("n_init", 8), order_window=60,
+                             order_persistence_down=kw.pop("down", 3), **kw)
+    sup = OrderSupervisor(p)
+    sup.bind(lambda: _FixedEstimates(models))
+    return sup, p
+
+
+def _sim_energy(plant, model, Kx, T=4000):
+    """Second implementation: simulate the controller on ``model`` (dead-beat filter, law,
+    time update) against ``plant`` after a unit input impulse; sum of y^2 (inf if growing)."""
+    Ap, Bp, Cp = plant
+    A, B = model
+    xp = Bp.copy()              # the impulse at the plant input, u(0) = 1
+    x = np.zeros(A.shape[0])    # x(t|t-1)
+    E = 0.0
+    for _ in range(T):
+        y = Cp @ xp
+        E += y * y
+        xf = x.copy()
+        xf[0] = y                # dead-beat filter: x(t|t) = M x(t|t-1) + e_1 y
+        u = -Kx @ xf
+        xp = Ap @ xp + Bp * u
+        x = A @ xf + B * u
+        if not np.isfinite(E) or E > 1e12:
+            return math.inf
+    return E
+
+
+def _suffices_direct(low, high, p):
+    """The robust boundary computed directly (python-control poles, simulated energies)."""
+    from controller.predictive import PredictiveLaw
+
+    def ctrl(m):
+        ss = loop_model(*m, p.increment_model)
+        law = PredictiveLaw(*ss, p.horizon, p.control_weight, p.control_horizon,
+                            p.relative_weight)
+        return ss, law.Kx
+
+    ss_low, K_low = ctrl(low)
+    ss_high, K_high = ctrl(high)
+    stable = all(np.abs(_control_loop_poles(ss, ss_low[:2], K_low)).max() < p.stability_margin
+                 for ss in (ss_low, ss_high))
+    if not stable:
+        return False, None
+    e_low = _sim_energy(ss_high, ss_low[:2], K_low)
+    e_high = _sim_energy(ss_high, ss_high[:2], K_high)
+    return e_low <= p.order_robust_ratio * e_high, e_low / e_high
+
+
+def test_input_energy_against_simulation():
+    from controller.order import input_energy
+    from controller.predictive import PredictiveLaw
+
+    rng = np.random.default_rng(11)
+    for k, j in ((2, 6), (4, 4), (6, 3)):
+        model = loop_model(*_stable_arx(rng, k), True)
+        plant = loop_model(*_stable_arx(rng, j), True)
+        law = PredictiveLaw(*model, 20, 3.0, 5, True)
+        e = input_energy(plant, model[:2], law.Kx)
+        assert e == pytest.approx(_sim_energy(plant, model[:2], law.Kx), rel=1e-8)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_robust_boundary_decisions_against_direct_loops(seed):
+    """Decrease admitted iff the lower controller suffices on the higher model; increase
+    iff it does not (second implementation: python-control poles, simulated energies)."""
+    rng = np.random.default_rng(seed)
+    models = {k: _stable_arx(rng, k, r=(0.6, 0.99)) for k in (2, 3, 8)}
+    sup, p = _supervisor(models)
+    for low, high in ((2, 8), (3, 8)):
+        ok, ratio = _suffices_direct(models[low], models[high], p)
+        if ratio is not None and abs(ratio - p.order_robust_ratio) < 1e-6:
+            continue  # on the boundary itself: rounding decides
+        assert sup.low_suffices(low, high) == ok
+        assert sup.admits(high, low) == ok
+        assert sup.admits(low, high) == (not ok)
+
+
+def test_robust_boundary_vetoes_and_keeps_the_order():
+    """The persistence rule passes a decrease; the boundary refuses it when the simpler
+    controller does not suffice, the order in use stays (a veto counted) and the next
+    order window of indications is not counted."""
+    rng = np.random.default_rng(3)
+    found = {}
+    for _ in range(300):
+        models = {2: _stable_arx(rng, 2), 8: _stable_arx(rng, 8, r=(0.6, 0.99))}
+        _, p = _supervisor(models)
+        found.setdefault(_suffices_direct(models[2], models[8], p)[0], models)
+        if len(found) == 2:
+            break
+    assert len(found) == 2
+    for ok, models in found.items():
+        sup, p = _supervisor(models)
+        for _ in range(p.order_persistence_down + 1):
+            sup.accept(2)
+        assert sup.accepted == (2 if ok else 8)
+        assert (sup.vetoes, sup.changes) == ((0, 1) if ok else (1, 0))
+        if not ok:
+            assert sup.holdoff == p.order_window
+            for _ in range(p.order_window):
+                sup.accept(2)
+            assert sup.accepted == 8 and sup.streak_count == 0 and sup.holdoff == 0
+        # without the boundary the same run of indications is accepted
+        plain, _ = _supervisor(models, order_robust=False)
+        for _ in range(p.order_persistence_down + 1):
+            plain.accept(2)
+        assert plain.accepted == 2
 
 
 # ------------------------------------------------------------------ on the plant
