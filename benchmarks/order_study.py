@@ -50,6 +50,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
     # the F-test with N_f both ways and the robust boundary
     "robust": {"n_max": 12, "n_init": 12, "order_persistence_down": 3, "order_robust": True},
     "robust_n6": {"n_max": 12, "n_init": 6, "order_persistence_down": 3, "order_robust": True},
+    "robust105": {"n_max": 12, "n_init": 12, "order_persistence_down": 3, "order_robust": True,
+                  "order_robust_ratio": 1.05},
     "robust13": {"n_max": 12, "n_init": 12, "order_persistence_down": 3, "order_robust": True,
                  "order_robust_ratio": 1.3},
     "robust_n16": {"n_max": 16, "n_init": 12, "order_persistence_down": 3, "order_robust": True},

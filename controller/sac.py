@@ -96,7 +96,8 @@ OUTPUT_NAMES: tuple[str, ...] = (
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 
 # 4: the state is {part name: part state} (controller.part.Part)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-4"
+# 5: the order rule's robust boundary (OrderSupervisor: changes, vetoes, holdoff)
+_STATE_VERSION = "SupervisoryAdaptiveController-state-5"
 
 
 class SupervisoryAdaptiveController:

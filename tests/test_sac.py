@@ -399,7 +399,7 @@ def test_order_change_rule_is_asymmetric_and_conservative():
     """More than N_f consecutive indications up (section 2.3: "greater than N_f"), more
     than order_persistence_down down; the most conservative order of the run."""
     sac = SupervisoryAdaptiveController(n_max=8, n_init=4, order_persistence=3,
-                                        order_persistence_down=5)
+                                        order_persistence_down=5, order_robust=False)
     accepted = []
     for k in (6, 5, 6, 6, 6, 6, 2, 3, 2, 2, 2, 2, 5, 3):
         sac.order.accept(k)
