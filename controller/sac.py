@@ -96,7 +96,8 @@ OUTPUT_NAMES: tuple[str, ...] = (
 ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 
 # 4: the state is {part name: part state} (controller.part.Part)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-4"
+# 5: the safety part keeps 9 block energies (the creep test) and its hold flag
+_STATE_VERSION = "SupervisoryAdaptiveController-state-5"
 
 
 class SupervisoryAdaptiveController:
@@ -234,10 +235,17 @@ class SupervisoryAdaptiveController:
             model.use_estimate(est.back_to_pre_event())
             tr.enter()
         elif entry is not None:
-            tr.resume(self.memory.recall(entry, est.estimating, self.order.accepted))
+            back = self.memory.recall(entry, est.estimating, self.order.accepted)
+            tr.resume(back)
+            if not back:
+                # authority is earned per direction: none carried into this one
+                self.safety.new_direction()
         else:
             if abrupt:
                 tr.enter()
+            if reversal:
+                # the first move in this direction: no model shown here yet
+                self.safety.new_direction()
             model.renew(self.order.accepted, first, est.estimating, since == 0)
         if est.estimating and model.since_renewal == 0:
             self.safety.model_renewed()

@@ -29,12 +29,25 @@ Hurt tests (any one trips the supervisor)
   multiplies the energy by ``rho^(2 M D)``, evenly).  A disturbance does
   not: an impulse (a probe touch) or the onset of a stationary vibration
   raises the energy in one jump (one block ratio carries all of ``G``).
+* **creep in a passive phase**: a loop that is only slightly unstable (the
+  law a little out of phase at a lightly damped mode) grows too slowly for
+  the 48-sample test, and the energy it injects then rings for seconds
+  (damping ratios down to 0.5%).  With pair energies ``P_j = B_{k-2j} +
+  B_{k-2j-1}`` (24 samples, which smooths the ripple of ``y^2`` at the arm
+  modes), once ``2 M_L + 2`` blocks are in the passive phase::
+
+      G_L = P_0 / (P_{M_L} + 2b) > g_L    and    max_j P_j / (P_{j+1} + 2b) < G_L^(1/2)
+
+  counts as hurt (``M_L = _LONG`` = 4 pairs = 96 samples, ``g_L =
+  _LONG_GROWTH`` = 1.25: a pole of modulus 1.0012 at the vibration).  While the
+  last two pair ratios are both above 1 (the energy rising) the authority
+  is *held*: it is not raised further until the vibration stops growing.
 
 Reaction and return
 -------------------
 On a trip the authority falls linearly to 0 within ``safety_fall_samples``
 samples and the supervisor is *tripped*; the authority allowed from then on
-(the *ceiling*) is a quarter of the authority at which the correction hurt (a loop
+(the *ceiling*) is a tenth of the authority at which the correction hurt (a loop
 of plant and scaled law is stable for a small enough authority: the plant
 is passive), recovering linearly to 1 over ``_CEILING_RECOVERY`` samples
 (10 s at 400 Hz) without a trip.  While tripped the controller re-identifies (the
@@ -47,7 +60,11 @@ recent data: the EW energy (memory 32) of its two-step prediction error
 ``y_c``, while ``y_c`` carries a vibration well above the noise floor
 (``E_y > _QUALIFY_FLOOR sigma^2``: on noise alone no model can show
 anything).  The supervisor starts tripped (cold start): no correction from
-a model that has not shown its predictive ability yet.
+a model that has not shown its predictive ability yet; and authority is
+earned per travel direction: on a reversal into a direction without a model
+that was in control there (the first -X move, say), the supervisor is back
+in its cold-start state (:meth:`SafetySupervisor.new_direction`), so no
+correction earned on +X is carried into it.
 """
 from __future__ import annotations
 
@@ -61,6 +78,9 @@ __all__ = ["SafetySettings", "SafetySupervisor"]
 _LAG = 12
 #: Blocks M over which the growth is measured.
 _LAGS = 4
+#: Block pairs M_L of the creep test (a slow, sustained growth), and its ratio g_L.
+_LONG = 4
+_LONG_GROWTH = 1.25
 #: Noise-floor multiple c added to the y-energy growth threshold.
 _FLOOR = 4.0
 #: Memory (samples) of the energies of the qualification test.
@@ -68,7 +88,7 @@ _Q_MEMORY = 32.0
 #: y_c must carry this many times the noise variance to qualify a model.
 _QUALIFY_FLOOR = 20.0
 #: Fraction of the authority at a trip that becomes the ceiling.
-_CEILING_FACTOR = 0.25
+_CEILING_FACTOR = 0.1
 #: Samples for the authority ceiling to recover from 0 to 1 after a trip.
 _CEILING_RECOVERY = 4000.0
 
@@ -123,7 +143,7 @@ class SafetySupervisor(Part):
     alpha : float
         Authority of the next sample's correction, in [0, 1].
     ceiling : float
-        Largest authority allowed now (halved on a trip, recovering).
+        Largest authority allowed now (cut on a trip, recovering).
     tripped, hurt : bool
         Waiting for a model that predicts; the correction hurt this sample.
     trips : int
@@ -133,7 +153,8 @@ class SafetySupervisor(Part):
     """
 
     FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
-              "passive", "limit_count", "us_prev", "hurt", "ceiling", "since_trip", "_ey_lag")
+              "passive", "limit_count", "us_prev", "hurt", "ceiling", "since_trip", "_ey_lag",
+              "hold")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -145,18 +166,31 @@ class SafetySupervisor(Part):
         self.block = 0            # samples in the current block
         self.qe = 0.0             # EW energy of the 2-step prediction error (memory _Q_MEMORY)
         self.qy = 0.0             # EW energy of y_c (memory _Q_MEMORY)
-        self._ey_lag = [0.0] * (_LAGS + 1)   # the last _LAGS + 1 block energies (ring)
-        self.ceiling = 1.0        # largest authority allowed (halved on each trip)
+        self._ey_lag = [0.0] * (2 * _LONG + 2)   # the last 2 _LONG + 2 block energies (ring)
+        self.ceiling = 1.0        # largest authority allowed (cut on each trip)
         self.pos = 0
         self.passive = 0          # samples since u_s last changed
         self.limit_count = 0
         self.us_prev = 0.0
         self.hurt = False
         self.since_trip = 10 ** 9
+        self.hold = False         # the energy grows in a passive phase: no further rise
 
     def model_renewed(self) -> None:
         """Tell the supervisor that a newly estimated model is in use."""
         self.renewed = True
+
+    def new_direction(self) -> None:
+        """A reversal into a direction without a model that was in control there.
+
+        The authority earned in the other direction does not carry over: the
+        supervisor is back in its cold-start state (authority falling to 0,
+        waiting for a model renewed since now that predicts), without a trip
+        (the ceiling is kept).
+        """
+        if self.s.enabled:
+            self.tripped = True
+            self.renewed = False
 
     def update(self, yc: float, e2: float, u_c: float, u_s: float, at_limit: bool,
                adaptive: bool, noise_var: float) -> float:
@@ -209,24 +243,34 @@ class SafetySupervisor(Part):
             self.block = 0
         self.limit_count = self.limit_count + 1 if at_limit else 0
         hurt = False
-        if self.alpha > 0.0:
-            if self.limit_count >= s.limit_run:
-                hurt = True
-            elif done and self.passive >= len(ring) * _LAG:
-                floor = _FLOOR * _LAG * max(noise_var, 0.0)
+        if done and self.alpha > 0.0 and self.limit_count < s.limit_run:
+            # the growth tests, at the end of a block (the limit test trips below)
+            self.hold = False
+            floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300
+            n = len(ring)
+            p0 = self.pos - 1          # newest block
+            ratios = [ring[(p0 - j) % n] / (ring[(p0 - j - 1) % n] + floor) for j in range(_LAGS)]
+            if self.passive >= (_LAGS + 1) * _LAG:
                 # (growth) G = B_k / (B_{k-M} + b) > g, spread: every block ratio < G^(3/4)
-                n = len(ring)
-                p0 = self.pos - 1          # newest block
-                total = ring[p0 % n] / (ring[(p0 - _LAGS) % n] + floor + 1e-300)
-                if total > s.growth:
-                    jump = max(ring[(p0 - j) % n] / (ring[(p0 - j - 1) % n] + floor + 1e-300)
-                               for j in range(_LAGS))
-                    hurt = jump < total ** 0.75
+                total = ring[p0 % n] / (ring[(p0 - _LAGS) % n] + floor)
+                hurt = total > s.growth and max(ratios) < total ** 0.75
+            if not hurt and self.passive >= (2 * _LONG + 2) * _LAG:
+                # pair energies P_j = B_{k-2j} + B_{k-2j-1} (24 samples: less ripple of y^2)
+                pairs = [ring[(p0 - 2 * j) % n] + ring[(p0 - 2 * j - 1) % n]
+                         for j in range(_LONG + 1)]
+                pr = [pairs[j] / (pairs[j + 1] + 2.0 * floor) for j in range(_LONG)]
+                # (creep) G_L = P_0 / (P_{M_L} + 2b) > g_L, spread: every pair ratio < G_L^(1/2)
+                total = pairs[0] / (pairs[_LONG] + 2.0 * floor)
+                hurt = total > _LONG_GROWTH and max(pr) < total ** 0.5
+                # rising over the last three pairs: the authority is not raised further
+                self.hold = pr[0] > 1.0 and pr[1] > 1.0
+        if self.alpha > 0.0 and self.limit_count >= s.limit_run:
+            hurt = True
         self.hurt = hurt
         self.ceiling = min(1.0, self.ceiling + 1.0 / _CEILING_RECOVERY)
         if hurt:
             if not self.tripped:
-                # the loop hurt at this authority: come back at a quarter of it at most
+                # the loop hurt at this authority: come back at a tenth of it at most
                 self.ceiling = _CEILING_FACTOR * self.alpha
             self.tripped = True
             self.renewed = False
@@ -238,6 +282,6 @@ class SafetySupervisor(Part):
                 self.tripped = False
         if self.tripped:
             self.alpha = max(0.0, self.alpha - 1.0 / s.fall_samples)
-        elif adaptive:
+        elif adaptive and not self.hold:
             self.alpha = min(self.ceiling, self.alpha + 1.0 / s.rise_samples)
         return self.alpha

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from controller import ControllerParameters, SupervisoryAdaptiveController
-from controller.safety import _LAG, _LAGS, SafetySettings, SafetySupervisor
+from controller.safety import _CEILING_FACTOR, _LAG, _LAGS, _LONG, _LONG_GROWTH, SafetySettings, SafetySupervisor
 
 W = 2 * math.pi * 50.0 / 3 * 0.0025     # 16.7 Hz at 400 Hz: y^2 has 1 whole period per 12-sample block
 NOISE = 1e-8
@@ -55,13 +55,15 @@ def test_cold_start_no_authority_until_a_renewed_model_predicts():
         s.update(e, 0.0, 0.0, 0.0, False, True, 1e-8)
     assert s.alpha == 0.0
     # a vibration that starts with the model already renewed (constant u_s = 0)
-    # predicts a vibration: the authority rises by 1/50 per sample, to 1
+    # predicts a vibration: the authority rises by 1/50 per sample, to 1 (held for at
+    # most two 12-sample checks while the onset's energy rises over the block pairs)
     alphas = []
-    for t in range(100):
+    for t in range(150):
         y = 0.1 * math.sin(W * t)
         alphas.append(s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE))
     steps = np.diff([a for a in alphas if 0 < a < 1])
-    assert np.allclose(steps, 1 / 50)
+    assert np.all(np.isclose(steps, 1 / 50) | (steps == 0.0))
+    assert np.count_nonzero(steps == 0.0) <= 2 * _LAG
     assert alphas[-1] == 1.0
 
 
@@ -84,16 +86,90 @@ def test_fast_growth_trips_and_authority_falls_within_fall_samples():
         alphas.append(s.update(0.0, 0.0, 0.0, 1.0, False, True, NOISE))
     assert alphas[0] == pytest.approx(0.75)
     assert alphas[3] == 0.0 and np.all(np.diff(alphas) <= 0)
-    assert s.ceiling == pytest.approx(0.25, abs=2e-3)
+    assert s.ceiling == pytest.approx(_CEILING_FACTOR, abs=2e-3)
 
 
 @pytest.mark.parametrize("r, trips", [(1.011, True), (1.008, False)])
-def test_slow_growth_boundary(r, trips):
+def test_slow_growth_boundary_of_the_growth_test(r, trips, monkeypatch):
     # energy ratio over M = 4 blocks of D = 12, r^(2 M D): 1.011 -> 2.86 (> 2.5: trips),
-    # 1.008 -> 2.15 (below 2.5: a growth this slow is not flagged)
+    # 1.008 -> 2.15 (below 2.5: the 48-sample test does not flag it; the creep test,
+    # switched off here, does: test_creep_boundary)
+    monkeypatch.setattr("controller.safety._LONG_GROWTH", math.inf)
     s = _qualified()
     t = _run(s, r, n=1500)
     assert (t is not None) == trips
+
+
+@pytest.mark.parametrize("r, trips", [(1.0015, True), (1.0008, False)])
+def test_creep_boundary(r, trips):
+    # a sustained slow growth: energy over 2 M_L D = 96 samples grows by r^(2 * 96):
+    # 1.0015 -> 1.33 (> g_L = 1.25: the creep test trips), 1.0008 -> 1.17 (not flagged)
+    assert r ** (4 * _LONG * _LAG) > _LONG_GROWTH if trips else r ** (4 * _LONG * _LAG) < _LONG_GROWTH
+    s = _qualified()
+    t = _run(s, r, n=1500)
+    assert (t is not None) == trips
+    if trips:
+        # judged once 2 M_L + 2 blocks of the passive phase are in, as soon as G_L > g_L
+        assert t <= (2 * _LONG + 3) * _LAG + 12
+
+
+def test_growing_energy_holds_the_authority():
+    # below both trip thresholds a growing vibration stops the rise of the authority
+    s = SafetySupervisor(SafetySettings(rise_samples=400))
+    s.model_renewed()
+    alphas = []
+    for t in range(600):
+        y = 0.1 * 1.001 ** t * math.sin(W * t)
+        alphas.append(s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE))
+        assert not s.hurt
+    a = np.array(alphas)
+    late = np.diff(a[300:])
+    assert s.hold and np.all(late >= 0) and np.count_nonzero(late) < 0.5 * late.size
+    # a decaying one lets it rise every sample
+    s2 = SafetySupervisor(SafetySettings(rise_samples=400))
+    s2.model_renewed()
+    for t in range(600):
+        y = 0.1 * 0.999 ** t * math.sin(W * t)
+        s2.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
+    assert s2.alpha > a[-1] and not s2.hold
+
+
+def test_new_direction_drops_the_authority_without_a_trip():
+    s = _qualified(SafetySettings(fall_samples=4))
+    trips, ceiling = s.trips, s.ceiling
+    s.new_direction()
+    out = [s.update(0.0, 0.0, 0.0, 1.0, False, True, NOISE) for _ in range(4)]
+    assert out == pytest.approx([0.75, 0.5, 0.25, 0.0])
+    assert s.trips == trips and s.ceiling >= ceiling and s.tripped
+    # back only with a model renewed since then that predicts
+    for t in range(100):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    assert s.alpha == 0.0
+    s.model_renewed()
+    for t in range(100):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    assert s.alpha > 0.0
+
+
+def test_controller_first_reversal_starts_without_authority():
+    # the controller: on the first -X move the authority earned on +X is dropped
+    from scenarios.motion import MotionProgram
+    from plant_models import CMMPlant, PlantParameters
+
+    prog = MotionProgram.standard()
+    c = SupervisoryAdaptiveController(ControllerParameters())
+    plant = CMMPlant(PlantParameters(arm_extension=0.5, seed=0))
+    out = plant.outputs()
+    k_rev = prog.events["start(-X)"]
+    for k in range(k_rev + 1):
+        o = c.step(out[0], float(prog.u_ref[k]), int(prog.direction[k]))
+        out = plant.step(o["u"], prog.sample_period)
+        if k == k_rev - 1:
+            before = c.safety.alpha
+    assert before > 0.0
+    assert c.safety.tripped and c.safety.alpha < before
 
 
 def test_impulse_and_onset_at_rest_do_not_trip():
@@ -132,7 +208,7 @@ def test_ceiling_after_a_trip():
     s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # alpha rises by 1/10 to 0.7
     s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # trips at 0.7
     c = s.ceiling
-    assert c == pytest.approx(0.25 * 0.7, abs=1e-12)
+    assert c == pytest.approx(_CEILING_FACTOR * 0.7, abs=1e-12)
     s.model_renewed()
     for t in range(400):
         y = 0.1 * math.sin(W * t)
