@@ -52,6 +52,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "robust_n6": {"n_max": 12, "n_init": 6, "order_persistence_down": 3, "order_robust": True},
     "robust105": {"n_max": 12, "n_init": 12, "order_persistence_down": 3, "order_robust": True,
                   "order_robust_ratio": 1.05},
+    "online_r10": {"order_robust_ratio": 1.0},
+    "online_r10_d30": {"order_robust_ratio": 1.0, "order_persistence_down": 30},
     "robust13": {"n_max": 12, "n_init": 12, "order_persistence_down": 3, "order_robust": True,
                  "order_robust_ratio": 1.3},
     "robust_n16": {"n_max": 16, "n_init": 12, "order_persistence_down": 3, "order_robust": True},
@@ -205,7 +207,10 @@ def sweep(config: str, seed: int = 0, cycles: int = 6, reverse: bool = False) ->
 
     prog, _ = repeat_program(MotionProgram.standard(), cycles)
     n = len(prog.u_ref)
-    ext = np.linspace(1.0, 0.0, n) if reverse else np.linspace(0.0, 1.0, n)
+    from plant_models.family import extension_schedule
+
+    # linear, held over blocks of 40 samples (the plant recomputes its step map on a change)
+    ext = extension_schedule(1.0, 0.0, n) if reverse else extension_schedule(0.0, 1.0, n)
     pp = PlantParameters(arm_extension=float(ext[0]), seed=seed)
     c = SupervisoryAdaptiveController(ControllerParameters().replace(**CONFIGS[config]))
     r = run_closed_loop(pp, c, prog, record=("order", "order_test", "estimating", "mode"),
@@ -222,7 +227,8 @@ def sweep(config: str, seed: int = 0, cycles: int = 6, reverse: bool = False) ->
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plants", default="presets")
+    ap.add_argument("--plants", default="presets",
+                    help="as benchmarks/feedback_family.py --plants; several joined by '+'")
     ap.add_argument("--configs", nargs="+", default=["pinned12", "online"])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seeds", type=int, default=12, help="presets: noise seeds 0..SEEDS-1")
@@ -243,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
                           + " / ".join(f"{v:.2f}" for v in r["test_by_bin"])
                           + f" | {r['changes']} | {r['vetoes']} | {r['corr']:.2f} |", flush=True)
         return 0
-    items = [i for i in ff._indices(a.plants)
+    items = [i for spec in a.plants.split("+") for i in ff._indices(spec)
              if not isinstance(i, str) or int(i.split("/")[1]) < a.seeds]
     t0 = time.perf_counter()
     res = run_configs(items, a.configs, a.workers)

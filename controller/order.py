@@ -34,6 +34,13 @@ direction; the accepted order is then the most conservative one of those
 tests (the smallest for an increase, the largest for a decrease).  No test is
 made before ``min_samples`` samples are in the window (default: a full
 window), so the order stays at ``n_init`` until then.
+
+Robust boundary (the paper's Discussion, last point: change the order only
+where the controller's robust boundary does not cover the mismatch): the
+functions :func:`loop_model`, :func:`cross_loop_poles`, :func:`covers` and
+:func:`input_energy` close the controller built on one ARX estimate around
+another; :class:`controller.estimation.OrderSupervisor` uses them to make or
+refuse the changes this selector indicates.
 """
 
 from __future__ import annotations

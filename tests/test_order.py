@@ -494,3 +494,32 @@ def test_fig5_extended_paper_preset_predicts_but_its_order_does_not_settle():
     assert d["nrmse"] <= 1.5 * d["batch"]
     assert d["nrmse"] < 0.5 * d["trivial"]
     assert d["changes"] > 10 and d["mode_order"] <= 4
+
+
+def test_order_rule_state_round_trip_mid_run():
+    """The order rule's state (changes, vetoes, hold-off, streak) is exported: a controller
+    restored mid-run continues bit-identically (retracted arm: order changes and vetoes)."""
+    pytest.importorskip("plant_models")
+    from controller import SupervisoryAdaptiveController
+    from plant_models import PRESETS, CMMPlant, PlantParameters
+    from scenarios.motion import MotionProgram
+
+    prog = MotionProgram.standard()
+    plant = CMMPlant(PlantParameters(arm_extension=PRESETS["retracted"], seed=0))
+    sac = SupervisoryAdaptiveController()
+    twin = SupervisoryAdaptiveController()
+    out = plant.outputs()
+    n = len(prog.u_ref)
+    for k in range(n):
+        if k == n // 2:
+            twin.set_state(sac.get_state())
+        args = (out[0], float(prog.u_ref[k]), int(prog.direction[k]))
+        o = sac.step(*args)
+        if k >= n // 2:
+            o2 = twin.step(*args)
+            assert (o2["u"], o2["order"]) == (o["u"], o["order"])
+        out = plant.step(o["u"], prog.sample_period)
+    assert sac.order.changes + sac.order.vetoes > 0
+    for name in ("accepted", "changes", "vetoes", "holdoff", "streak_count"):
+        assert getattr(twin.order, name) == getattr(sac.order, name), name
+    assert np.array_equal(twin.order.selector.window_losses, sac.order.selector.window_losses)
