@@ -154,13 +154,14 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "control weight R of eq. (9); relative to the model gain if relative_weight"),
     _S("order_persistence", int, 3, 1, 100000, "sample",
        "consecutive F-test indications N_f needed to accept an order increase"),
-    _S("order_persistence_down", int, 3, 1, 1000000, "sample",
-       "consecutive F-test indications needed to accept an order decrease"),
+    _S("order_persistence_down", int, 30, 1, 1000000, "sample",
+       "consecutive F-test indications needed to accept an order decrease (closed-loop "
+       "data make lower orders look sufficient: a decrease needs sustained evidence)"),
     _S("order_robust", bool, True, None, None, "",
        "robust boundary of the order rule: a decrease only if the controller on the lower "
        "order suffices on the higher-order estimate, an increase only if the controller in "
        "use does not (stable within stability_margin, damping within order_robust_ratio)"),
-    _S("order_robust_ratio", float, 1.1, 1.0, None, "",
+    _S("order_robust_ratio", float, 1.0, 1.0, None, "",
        "a lower order's controller suffices on a higher-order estimate if the energy of "
        "its response to an input impulse is at most this multiple of that under the "
        "higher order's controller"),
