@@ -12,7 +12,7 @@ Hurt tests (any one trips the supervisor)
   ``safety_limit_run`` consecutive samples (a law that fights its bound is
   not damping anything).
 * **growth in a passive phase**: while the smoothed reference ``u_s`` is
-  constant (at rest, or travelling at constant speed) the structure is
+  constant (it changes by less than ``_US_STILL`` = 1 nV per sample; at rest, or travelling at constant speed) the structure is
   passive: without a correction its vibration energy can only decay (or
   stay at a disturbance's level).  With block energies
   ``B_k = sum y_c^2`` over consecutive blocks of ``D = _LAG`` samples, at
@@ -39,9 +39,15 @@ Hurt tests (any one trips the supervisor)
       G_L = P_0 / (P_{M_L} + 2b) > g_L    and    max_j P_j / (P_{j+1} + 2b) < G_L^(1/2)
 
   counts as hurt (``M_L = _LONG`` = 4 pairs = 96 samples, ``g_L =
-  _LONG_GROWTH`` = 1.25: a pole of modulus 1.0012 at the vibration).  While the
-  last two pair ratios are both above 1 (the energy rising) the authority
-  is *held*: it is not raised further until the vibration stops growing.
+  _LONG_GROWTH`` = 1.25: a pole of modulus 1.0012 at the vibration).  Below
+  that, authority has to be earned: while ``G_L > 1`` (the passive vibration
+  more energetic than 96 samples before) the authority is *held* (not
+  raised) and the ceiling does not recover; both rise only while the
+  vibration decays (or sits at the noise floor, which ``b`` covers).
+  (Giving the authority back at its rise rate instead delayed the trip on
+  family plant 3: stop(+X) 1.57x J_ff.)  A window holding a jump
+  (a pair ratio above ``_JUMP`` = 2: the onset of a vibration, an impulse)
+  does not count as growth.
 
 Reaction and return
 -------------------
@@ -59,7 +65,9 @@ recent data: the EW energy (memory 32) of its two-step prediction error
 ``y_c(t) - yhat(t|t-2)`` is below ``safety_qualify_ratio`` times that of
 ``y_c``, while ``y_c`` carries a vibration well above the noise floor
 (``E_y > _QUALIFY_FLOOR sigma^2``: on noise alone no model can show
-anything).  The supervisor starts tripped (cold start): no correction from
+anything).  Out of the adaptive mode (a transient) the authority falls to 0
+too, so that after every transient it is earned again from 0.  The
+supervisor starts tripped (cold start): no correction from
 a model that has not shown its predictive ability yet; and authority is
 earned per travel direction: on a reversal into a direction without a model
 that was in control there (the first -X move, say), the supervisor is back
@@ -81,6 +89,10 @@ _LAGS = 4
 #: Block pairs M_L of the creep test (a slow, sustained growth), and its ratio g_L.
 _LONG = 4
 _LONG_GROWTH = 1.25
+#: Change of u_s per sample (V) below which the reference counts as constant.
+_US_STILL = 1e-9
+#: A pair ratio above this is a jump (an onset, an impulse), not a creep.
+_JUMP = 2.0
 #: Noise-floor multiple c added to the y-energy growth threshold.
 _FLOOR = 4.0
 #: Memory (samples) of the energies of the qualification test.
@@ -174,7 +186,7 @@ class SafetySupervisor(Part):
         self.us_prev = 0.0
         self.hurt = False
         self.since_trip = 10 ** 9
-        self.hold = False         # the energy grows in a passive phase: no further rise
+        self.hold = False         # the energy grows in a passive phase: no rise
 
     def model_renewed(self) -> None:
         """Tell the supervisor that a newly estimated model is in use."""
@@ -227,7 +239,10 @@ class SafetySupervisor(Part):
         gq = 1.0 / _Q_MEMORY
         self.qe += gq * (e2 * e2 - self.qe)
         self.qy += gq * (yc * yc - self.qy)
-        if u_s != self.us_prev:
+        # u_s settles on a constant only geometrically (eq. 15: by a_s per sample,
+        # exactly 0 only at underflow, ~250 samples after a stop): a change below
+        # _US_STILL (V) is no change of the reference
+        if abs(u_s - self.us_prev) > _US_STILL:
             self.passive = 0
         else:
             self.passive += 1
@@ -262,12 +277,14 @@ class SafetySupervisor(Part):
                 # (creep) G_L = P_0 / (P_{M_L} + 2b) > g_L, spread: every pair ratio < G_L^(1/2)
                 total = pairs[0] / (pairs[_LONG] + 2.0 * floor)
                 hurt = total > _LONG_GROWTH and max(pr) < total ** 0.5
-                # rising over the last three pairs: the authority is not raised further
-                self.hold = pr[0] > 1.0 and pr[1] > 1.0
+                # the energy above that of 96 samples ago, with no jump (an onset or an
+                # impulse: a pair ratio above _JUMP) in between: the authority is held
+                self.hold = total > 1.0 and max(pr) < _JUMP
         if self.alpha > 0.0 and self.limit_count >= s.limit_run:
             hurt = True
         self.hurt = hurt
-        self.ceiling = min(1.0, self.ceiling + 1.0 / _CEILING_RECOVERY)
+        if not self.hold:
+            self.ceiling = min(1.0, self.ceiling + 1.0 / _CEILING_RECOVERY)
         if hurt:
             if not self.tripped:
                 # the loop hurt at this authority: come back at a tenth of it at most
@@ -280,8 +297,10 @@ class SafetySupervisor(Part):
             if (self.renewed and adaptive and self.qy > _QUALIFY_FLOOR * max(noise_var, 0.0)
                     and self.qe < s.qualify_ratio * self.qy):
                 self.tripped = False
-        if self.tripped:
+        if self.tripped or not adaptive:
+            # (out of the adaptive mode the law is not applied: the authority is earned
+            # again, from 0, when it comes back)
             self.alpha = max(0.0, self.alpha - 1.0 / s.fall_samples)
-        elif adaptive and not self.hold:
+        elif not self.hold:
             self.alpha = min(self.ceiling, self.alpha + 1.0 / s.rise_samples)
         return self.alpha

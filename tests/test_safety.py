@@ -55,15 +55,14 @@ def test_cold_start_no_authority_until_a_renewed_model_predicts():
         s.update(e, 0.0, 0.0, 0.0, False, True, 1e-8)
     assert s.alpha == 0.0
     # a vibration that starts with the model already renewed (constant u_s = 0)
-    # predicts a vibration: the authority rises by 1/50 per sample, to 1 (held for at
-    # most two 12-sample checks while the onset's energy rises over the block pairs)
+    # predicts a vibration: the authority rises by 1/50 per sample, to 1 (the onset is
+    # a jump, not a growth that would give the authority back)
     alphas = []
-    for t in range(150):
+    for t in range(100):
         y = 0.1 * math.sin(W * t)
         alphas.append(s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE))
     steps = np.diff([a for a in alphas if 0 < a < 1])
-    assert np.all(np.isclose(steps, 1 / 50) | (steps == 0.0))
-    assert np.count_nonzero(steps == 0.0) <= 2 * _LAG
+    assert np.allclose(steps, 1 / 50)
     assert alphas[-1] == 1.0
 
 
@@ -84,9 +83,14 @@ def test_fast_growth_trips_and_authority_falls_within_fall_samples():
     alphas = [s.alpha]
     for k in range(6):
         alphas.append(s.update(0.0, 0.0, 0.0, 1.0, False, True, NOISE))
-    assert alphas[0] == pytest.approx(0.75)
-    assert alphas[3] == 0.0 and np.all(np.diff(alphas) <= 0)
-    assert s.ceiling == pytest.approx(_CEILING_FACTOR, abs=2e-3)
+    # the authority at the trip (given back at 1/100 per sample while the energy grew
+    # before it) falls by 1/4 per sample; the ceiling is a tenth of it
+    at_trip = alphas[0] + 0.25
+    assert 0.5 < at_trip <= 1.0
+    steps = np.diff([a for a in alphas if a > 0] + [0.0])
+    assert np.allclose(steps[:-1], -0.25) and -0.25 <= steps[-1] < 0
+    assert alphas[3] == 0.0
+    assert s.ceiling == pytest.approx(_CEILING_FACTOR * at_trip, abs=2e-3)
 
 
 @pytest.mark.parametrize("r, trips", [(1.011, True), (1.008, False)])
@@ -114,24 +118,28 @@ def test_creep_boundary(r, trips):
 
 
 def test_growing_energy_holds_the_authority():
-    # below both trip thresholds a growing vibration stops the rise of the authority
-    s = SafetySupervisor(SafetySettings(rise_samples=400))
-    s.model_renewed()
+    # below both trip thresholds (energy x1.21 per 96 samples < g_L) a growing passive
+    # vibration stops the rise of the authority (and of its ceiling); a decaying one
+    # lets it rise by 1/rise_samples per sample
+    s = _qualified()
+    s.s = SafetySettings(rise_samples=400)
+    s.alpha = 0.5
+    c0 = s.ceiling
     alphas = []
     for t in range(600):
-        y = 0.1 * 1.001 ** t * math.sin(W * t)
+        y = 0.1 * 1.001 ** t * math.sin(W * (t + 400))   # in phase with _qualified's
         alphas.append(s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE))
         assert not s.hurt
     a = np.array(alphas)
-    late = np.diff(a[300:])
-    assert s.hold and np.all(late >= 0) and np.count_nonzero(late) < 0.5 * late.size
-    # a decaying one lets it rise every sample
-    s2 = SafetySupervisor(SafetySettings(rise_samples=400))
-    s2.model_renewed()
-    for t in range(600):
-        y = 0.1 * 0.999 ** t * math.sin(W * t)
+    steps = np.diff(a[(2 * _LONG + 3) * _LAG:])
+    assert s.hold and np.all(steps == 0.0) and s.ceiling == c0
+    s2 = _qualified()
+    s2.s = SafetySettings(rise_samples=400)
+    s2.alpha = 0.5
+    for t in range(200):
+        y = 0.1 * 0.999 ** t * math.sin(W * (t + 400))
         s2.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
-    assert s2.alpha > a[-1] and not s2.hold
+    assert not s2.hold and s2.alpha == pytest.approx(0.5 + 200 / 400)
 
 
 def test_new_direction_drops_the_authority_without_a_trip():
