@@ -57,8 +57,9 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "robust13": {"n_max": 12, "n_init": 12, "order_persistence_down": 3, "order_robust": True,
                  "order_robust_ratio": 1.3},
     "robust_n16": {"n_max": 16, "n_init": 12, "order_persistence_down": 3, "order_robust": True},
-    # the on-line rule of the defaults (order_robust_ratio 1.0, order_persistence_down 30)
-    "online": {},
+    # the on-line rule (order_robust, order_robust_ratio 1.0, order_persistence_down 30);
+    # the defaults hold the order (order_persistence_down 100000)
+    "online": {"order_persistence_down": 30, "order_robust": True},
 }
 
 

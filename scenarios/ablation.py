@@ -60,10 +60,9 @@ STEPS: tuple[tuple[str, str, Mapping[str, Any]], ...] = (
     ("+ forgetting 0.998", "lambda 0.99 -> 0.998", {"forgetting": 0.998}),
     ("+ model interval 32", "model in use renewed every 32 samples while estimating",
      {"model_interval": 32}),
-    ("+ order rule", "n_max = n_init = 12, decreases after 30 indications, the robust "
-     "boundary (a change only where the controller of the lower order does (down) / does "
-     "not (up) suffice on the higher-order estimate)",
-     {"n_max": 12, "n_init": 12, "order_persistence_down": 30, "order_robust": True}),
+    ("+ order pinned at 12", "n_max = n_init = 12, decreases after 100000 "
+     "indications (the robust boundary on, inert while the order is held)",
+     {"n_max": 12, "n_init": 12, "order_persistence_down": 100000, "order_robust": True}),
     ("+ safety supervisor (= defaults)", "authority of the correction: dropped when it "
      "hurts, back only on a model that predicts", {"safety": True}),
 )

@@ -474,8 +474,9 @@ def test_fig5_extended_order_settles_and_two_step_prediction_is_adequate():
     a batch least-squares ARX of the same order fitted on the same samples achieves (an
     independent reference) and well below the trivial forecast y(t).
 
-    Measured (seeds 0-1, 3 cycles, ``benchmarks/fig5_extended.py``): 0 changes at order
-    12; NRMSE 0.159 / 0.147 against batch 0.154 / 0.142, trivial 0.244 / 0.246.
+    Measured (seeds 0-1, 3 cycles, ``benchmarks/fig5_extended.py``): 0 changes in the
+    second half, at order 12; NRMSE 0.146 / 0.144 against batch 0.141 / 0.139, trivial
+    0.257 / 0.256.
     """
     d = _fig5_run("default")
     assert d["changes"] == 0
@@ -498,7 +499,8 @@ def test_fig5_extended_paper_preset_predicts_but_its_order_does_not_settle():
 
 def test_order_rule_state_round_trip_mid_run():
     """The order rule's state (changes, vetoes, hold-off, streak) is exported: a controller
-    restored mid-run continues bit-identically (retracted arm: order changes and vetoes)."""
+    restored mid-run continues bit-identically (the on-line rule, retracted arm: order
+    changes and vetoes)."""
     pytest.importorskip("plant_models")
     from controller import SupervisoryAdaptiveController
     from plant_models import PRESETS, CMMPlant, PlantParameters
@@ -506,8 +508,8 @@ def test_order_rule_state_round_trip_mid_run():
 
     prog = MotionProgram.standard()
     plant = CMMPlant(PlantParameters(arm_extension=PRESETS["retracted"], seed=0))
-    sac = SupervisoryAdaptiveController()
-    twin = SupervisoryAdaptiveController()
+    sac = SupervisoryAdaptiveController(order_persistence_down=30)
+    twin = SupervisoryAdaptiveController(order_persistence_down=30)
     out = plant.outputs()
     n = len(prog.u_ref)
     for k in range(n):
