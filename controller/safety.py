@@ -103,6 +103,9 @@ _QUALIFY_FLOOR = 20.0
 _CEILING_FACTOR = 0.1
 #: Samples for the authority ceiling to recover from 0 to 1 after a trip.
 _CEILING_RECOVERY = 4000.0
+#: Largest authority ever given (a gain margin on the plant of 1 / _MAX_AUTHORITY for
+#: a loop of model and law that is stable at full authority).
+_MAX_AUTHORITY = 0.5
 
 
 @dataclass(frozen=True)
@@ -179,7 +182,7 @@ class SafetySupervisor(Part):
         self.qe = 0.0             # EW energy of the 2-step prediction error (memory _Q_MEMORY)
         self.qy = 0.0             # EW energy of y_c (memory _Q_MEMORY)
         self._ey_lag = [0.0] * (2 * _LONG + 2)   # the last 2 _LONG + 2 block energies (ring)
-        self.ceiling = 1.0        # largest authority allowed (cut on each trip)
+        self.ceiling = _MAX_AUTHORITY   # largest authority allowed (cut on each trip)
         self.pos = 0
         self.passive = 0          # samples since u_s last changed
         self.limit_count = 0
@@ -284,7 +287,7 @@ class SafetySupervisor(Part):
             hurt = True
         self.hurt = hurt
         if not self.hold:
-            self.ceiling = min(1.0, self.ceiling + 1.0 / _CEILING_RECOVERY)
+            self.ceiling = min(_MAX_AUTHORITY, self.ceiling + 1.0 / _CEILING_RECOVERY)
         if hurt:
             if not self.tripped:
                 # the loop hurt at this authority: come back at a tenth of it at most

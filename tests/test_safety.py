@@ -7,6 +7,15 @@ import pytest
 from controller import ControllerParameters, SupervisoryAdaptiveController
 from controller.safety import _CEILING_FACTOR, _LAG, _LAGS, _LONG, _LONG_GROWTH, SafetySettings, SafetySupervisor
 
+@pytest.fixture(autouse=True)
+def _full_authority(request, monkeypatch):
+    """The synthetic tests judge the tests and the authority's dynamics up to 1; the
+    cap ``_MAX_AUTHORITY`` has its own test, the closed loops run the defaults."""
+    if "closed_loop" not in request.node.name and "controller" not in request.node.name \
+            and "cap" not in request.node.name:
+        monkeypatch.setattr("controller.safety._MAX_AUTHORITY", 1.0)
+
+
 W = 2 * math.pi * 50.0 / 3 * 0.0025     # 16.7 Hz at 400 Hz: y^2 has 1 whole period per 12-sample block
 NOISE = 1e-8
 
@@ -246,6 +255,19 @@ def test_settings_validation():
         SafetySettings(rise_samples=0)
     with pytest.raises(ValueError, match="safety_growth must be > 1, got 1.0"):
         ControllerParameters(safety_growth=1.0)
+
+
+def test_authority_cap():
+    # the authority never exceeds _MAX_AUTHORITY, nor does the ceiling recover above it
+    from controller.safety import _MAX_AUTHORITY
+    assert 0.0 < _MAX_AUTHORITY <= 1.0
+    s = SafetySupervisor(SafetySettings(rise_samples=10))
+    s.model_renewed()
+    alphas = []
+    for t in range(6000):
+        y = 0.1 * math.sin(W * t)
+        alphas.append(s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE))
+    assert max(alphas) == pytest.approx(_MAX_AUTHORITY) and s.ceiling == _MAX_AUTHORITY
 
 
 def test_disabled_is_the_former_controller():
