@@ -5,7 +5,16 @@ import numpy as np
 import pytest
 
 from controller import ControllerParameters, SupervisoryAdaptiveController
-from controller.safety import _LAG, _LAGS, SafetySettings, SafetySupervisor
+from controller.safety import _CEILING_FACTOR, _LAG, _LAGS, _LONG, _LONG_GROWTH, SafetySettings, SafetySupervisor
+
+@pytest.fixture(autouse=True)
+def _full_authority(request, monkeypatch):
+    """The synthetic tests judge the tests and the authority's dynamics up to 1; the
+    cap ``_MAX_AUTHORITY`` has its own test, the closed loops run the defaults."""
+    if "closed_loop" not in request.node.name and "controller" not in request.node.name \
+            and "cap" not in request.node.name:
+        monkeypatch.setattr("controller.safety._MAX_AUTHORITY", 1.0)
+
 
 W = 2 * math.pi * 50.0 / 3 * 0.0025     # 16.7 Hz at 400 Hz: y^2 has 1 whole period per 12-sample block
 NOISE = 1e-8
@@ -55,7 +64,8 @@ def test_cold_start_no_authority_until_a_renewed_model_predicts():
         s.update(e, 0.0, 0.0, 0.0, False, True, 1e-8)
     assert s.alpha == 0.0
     # a vibration that starts with the model already renewed (constant u_s = 0)
-    # predicts a vibration: the authority rises by 1/50 per sample, to 1
+    # predicts a vibration: the authority rises by 1/50 per sample, to 1 (the onset is
+    # a jump, not a growth that would give the authority back)
     alphas = []
     for t in range(100):
         y = 0.1 * math.sin(W * t)
@@ -82,18 +92,101 @@ def test_fast_growth_trips_and_authority_falls_within_fall_samples():
     alphas = [s.alpha]
     for k in range(6):
         alphas.append(s.update(0.0, 0.0, 0.0, 1.0, False, True, NOISE))
-    assert alphas[0] == pytest.approx(0.75)
-    assert alphas[3] == 0.0 and np.all(np.diff(alphas) <= 0)
-    assert s.ceiling == pytest.approx(0.25, abs=2e-3)
+    # the authority at the trip (given back at 1/100 per sample while the energy grew
+    # before it) falls by 1/4 per sample; the ceiling is a tenth of it
+    at_trip = alphas[0] + 0.25
+    assert 0.5 < at_trip <= 1.0
+    steps = np.diff([a for a in alphas if a > 0] + [0.0])
+    assert np.allclose(steps[:-1], -0.25) and -0.25 <= steps[-1] < 0
+    assert alphas[3] == 0.0
+    assert s.ceiling == pytest.approx(_CEILING_FACTOR * at_trip, abs=2e-3)
 
 
 @pytest.mark.parametrize("r, trips", [(1.011, True), (1.008, False)])
-def test_slow_growth_boundary(r, trips):
+def test_slow_growth_boundary_of_the_growth_test(r, trips, monkeypatch):
     # energy ratio over M = 4 blocks of D = 12, r^(2 M D): 1.011 -> 2.86 (> 2.5: trips),
-    # 1.008 -> 2.15 (below 2.5: a growth this slow is not flagged)
+    # 1.008 -> 2.15 (below 2.5: the 48-sample test does not flag it; the creep test,
+    # switched off here, does: test_creep_boundary)
+    monkeypatch.setattr("controller.safety._LONG_GROWTH", math.inf)
     s = _qualified()
     t = _run(s, r, n=1500)
     assert (t is not None) == trips
+
+
+@pytest.mark.parametrize("r, trips", [(1.0015, True), (1.0008, False)])
+def test_creep_boundary(r, trips):
+    # a sustained slow growth: energy over 2 M_L D = 96 samples grows by r^(2 * 96):
+    # 1.0015 -> 1.33 (> g_L = 1.25: the creep test trips), 1.0008 -> 1.17 (not flagged)
+    assert r ** (4 * _LONG * _LAG) > _LONG_GROWTH if trips else r ** (4 * _LONG * _LAG) < _LONG_GROWTH
+    s = _qualified()
+    t = _run(s, r, n=1500)
+    assert (t is not None) == trips
+    if trips:
+        # judged once 2 M_L + 2 blocks of the passive phase are in, as soon as G_L > g_L
+        assert t <= (2 * _LONG + 3) * _LAG + 12
+
+
+def test_growing_energy_holds_the_authority():
+    # below both trip thresholds (energy x1.21 per 96 samples < g_L) a growing passive
+    # vibration stops the rise of the authority (and of its ceiling); a decaying one
+    # lets it rise by 1/rise_samples per sample
+    s = _qualified()
+    s.s = SafetySettings(rise_samples=400)
+    s.alpha = 0.5
+    c0 = s.ceiling
+    alphas = []
+    for t in range(600):
+        y = 0.1 * 1.001 ** t * math.sin(W * (t + 400))   # in phase with _qualified's
+        alphas.append(s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE))
+        assert not s.hurt
+    a = np.array(alphas)
+    steps = np.diff(a[(2 * _LONG + 3) * _LAG:])
+    assert s.hold and np.all(steps == 0.0) and s.ceiling == c0
+    s2 = _qualified()
+    s2.s = SafetySettings(rise_samples=400)
+    s2.alpha = 0.5
+    for t in range(200):
+        y = 0.1 * 0.999 ** t * math.sin(W * (t + 400))
+        s2.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
+    assert not s2.hold and s2.alpha == pytest.approx(0.5 + 200 / 400)
+
+
+def test_new_direction_drops_the_authority_without_a_trip():
+    s = _qualified(SafetySettings(fall_samples=4))
+    trips, ceiling = s.trips, s.ceiling
+    s.new_direction()
+    out = [s.update(0.0, 0.0, 0.0, 1.0, False, True, NOISE) for _ in range(4)]
+    assert out == pytest.approx([0.75, 0.5, 0.25, 0.0])
+    assert s.trips == trips and s.ceiling >= ceiling and s.tripped
+    # back only with a model renewed since then that predicts
+    for t in range(100):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    assert s.alpha == 0.0
+    s.model_renewed()
+    for t in range(100):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    assert s.alpha > 0.0
+
+
+def test_controller_first_reversal_starts_without_authority():
+    # the controller: on the first -X move the authority earned on +X is dropped
+    from scenarios.motion import MotionProgram
+    from plant_models import CMMPlant, PlantParameters
+
+    prog = MotionProgram.standard()
+    c = SupervisoryAdaptiveController(ControllerParameters())
+    plant = CMMPlant(PlantParameters(arm_extension=0.5, seed=0))
+    out = plant.outputs()
+    k_rev = prog.events["start(-X)"]
+    for k in range(k_rev + 1):
+        o = c.step(out[0], float(prog.u_ref[k]), int(prog.direction[k]))
+        out = plant.step(o["u"], prog.sample_period)
+        if k == k_rev - 1:
+            before = c.safety.alpha
+    assert before > 0.0
+    assert c.safety.tripped and c.safety.alpha < before
 
 
 def test_impulse_and_onset_at_rest_do_not_trip():
@@ -132,7 +225,7 @@ def test_ceiling_after_a_trip():
     s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # alpha rises by 1/10 to 0.7
     s.update(0.1, 0.0, 0.5, 1.0, True, True, NOISE)   # trips at 0.7
     c = s.ceiling
-    assert c == pytest.approx(0.25 * 0.7, abs=1e-12)
+    assert c == pytest.approx(_CEILING_FACTOR * 0.7, abs=1e-12)
     s.model_renewed()
     for t in range(400):
         y = 0.1 * math.sin(W * t)
@@ -162,6 +255,19 @@ def test_settings_validation():
         SafetySettings(rise_samples=0)
     with pytest.raises(ValueError, match="safety_growth must be > 1, got 1.0"):
         ControllerParameters(safety_growth=1.0)
+
+
+def test_authority_cap():
+    # the authority never exceeds _MAX_AUTHORITY, nor does the ceiling recover above it
+    from controller.safety import _MAX_AUTHORITY
+    assert 0.0 < _MAX_AUTHORITY <= 1.0
+    s = SafetySupervisor(SafetySettings(rise_samples=10))
+    s.model_renewed()
+    alphas = []
+    for t in range(6000):
+        y = 0.1 * math.sin(W * t)
+        alphas.append(s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE))
+    assert max(alphas) == pytest.approx(_MAX_AUTHORITY) and s.ceiling == _MAX_AUTHORITY
 
 
 def test_disabled_is_the_former_controller():
