@@ -134,6 +134,20 @@ def reproduce_command(spec_path: str, run: str, dist: str | None = None) -> str:
     return " ".join(shlex.quote(c) for c in cmd)
 
 
+
+def _header(title: str, spec_path: str, runs: Sequence[RunSpec], rows: list[dict], kind: str,
+            elapsed: float | None) -> tuple[list[dict], list[dict], list[str]]:
+    """The ok and failed rows, and the first lines of a summary (title, counts, time)."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    failed = [r for r in rows if r["status"] != "ok"]
+    n_runs = len({r["run"] for r in rows})
+    lines = [title, "",
+             f"Spec `{spec_path}`: {len(runs)} runs, {n_runs} recorded, "
+             f"{len({r['run'] for r in failed})} failed; {len(ok)} {kind} rows."]
+    if elapsed is not None:
+        lines[-1] += f" This execution: {elapsed:.1f} s."
+    return ok, failed, lines
+
 def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
                   rows: Sequence[dict], elapsed: float | None = None, worst: int = 8,
                   plots: bool = True, dist: str | None = None) -> str:
@@ -141,14 +155,8 @@ def write_summary(out: Path, name: str, spec_path: str, runs: Sequence[RunSpec],
     if any(r.get("segment") for r in rows):
         return write_disturbance_summary(out, name, spec_path, runs, rows, elapsed, worst,
                                          plots, dist)
-    ok = [r for r in rows if r["status"] == "ok"]
-    failed = [r for r in rows if r["status"] != "ok"]
-    n_runs = len({r["run"] for r in rows})
-    lines = [f"# Campaign `{name}`", "",
-             f"Spec `{spec_path}`: {len(runs)} runs, {n_runs} recorded, "
-             f"{len({r['run'] for r in failed})} failed; {len(ok)} event rows."]
-    if elapsed is not None:
-        lines[-1] += f" This execution: {elapsed:.1f} s."
+    ok, failed, lines = _header(f"# Campaign `{name}`", spec_path, runs, rows, "event",
+                                elapsed)
     wall = [r["wall_time"] for r in {r["run"]: r for r in rows}.values()
             if r["wall_time"] is not None and np.isfinite(r["wall_time"])]
     if wall:
@@ -222,14 +230,8 @@ def write_disturbance_summary(out: Path, name: str, spec_path: str, runs: Sequen
     ``1 - P_with / P_ff`` against the same controller FMU with
     ``enable_control = false``; the safety bound is ``P_with <= 1.1 P_ff``.
     """
-    ok = [r for r in rows if r["status"] == "ok"]
-    failed = [r for r in rows if r["status"] != "ok"]
-    n_runs = len({r["run"] for r in rows})
-    lines = [f"# Campaign `{name}` (disturbance)", "",
-             f"Spec `{spec_path}`: {len(runs)} runs, {n_runs} recorded, "
-             f"{len({r['run'] for r in failed})} failed; {len(ok)} window rows."]
-    if elapsed is not None:
-        lines[-1] += f" This execution: {elapsed:.1f} s."
+    ok, failed, lines = _header(f"# Campaign `{name}` (disturbance)", spec_path, runs, rows,
+                                "window", elapsed)
     lines += ["", "Vibration power P = var(y) in 1-s windows at rest and at constant speed "
               "under floor vibration and probe touches (the `disturbance` scenario); "
               "reduction = 1 - P_with / P_ff, P_ff: the same controller FMU with "

@@ -201,22 +201,37 @@ def execute_run(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
             "ramp_samples": ramp, "rows": rows}
 
 
-def _simulate_disturbance(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
-                          t0: float) -> tuple[list[dict], None]:
-    """The ``[disturbance]`` run: ``ff`` and ``with`` under the disturbances, rows per window."""
-    from scenarios import disturbance as D
+def _run_program(config: Mapping[str, Any]) -> tuple[dict, float, Any, Any, int]:
+    """What every run needs first: its controller values, the sample period ``h``
+    (s), one standard cycle of ``[motion]`` and that cycle repeated ``cycles`` times.
+
+    Returns
+    -------
+    tuple
+        ``(controller values, h, one cycle, program, cycles)``; the programs are
+        :class:`scenarios.motion.MotionProgram`.
+    """
     from scenarios.closed_loop import repeat_program
     from scenarios.motion import MotionProgram
 
-    master = _master()
     m = config["motion"]
-    dcfg = config["disturbance"]
     cvals = dict(config["controller"])
     h = float(cvals["sample_period"])
     one = MotionProgram.standard(speed=m["speed"], move=m["move"], rest=m["rest"],
                                  lead=m["lead"], sample_period=h)
     cycles = int(config["cycles"])
     prog, _ = repeat_program(one, cycles)
+    return cvals, h, one, prog, cycles
+
+
+def _simulate_disturbance(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
+                          t0: float) -> tuple[list[dict], None]:
+    """The ``[disturbance]`` run: ``ff`` and ``with`` under the disturbances, rows per window."""
+    from scenarios import disturbance as D
+
+    master = _master()
+    dcfg = config["disturbance"]
+    cvals, h, one, prog, cycles = _run_program(config)
     n1, n = len(one.u_ref), len(prog.u_ref)
     plant_start = dict(config["plant"])
     seed = int(plant_start.get("seed", 0))
@@ -266,18 +281,10 @@ def _simulate(config: Mapping[str, Any], fmu_paths: Mapping[str, str | Path],
               t0: float) -> tuple[list[dict], int]:
     if "disturbance" in config:
         return _simulate_disturbance(config, fmu_paths, t0)
-    from scenarios.closed_loop import repeat_program
     from scenarios.metrics import EVENT_NAMES, J_SAMPLES, compare_runs, improvement
-    from scenarios.motion import MotionProgram
 
     master = _master()
-    m = config["motion"]
-    cvals = dict(config["controller"])
-    h = float(cvals["sample_period"])
-    one = MotionProgram.standard(speed=m["speed"], move=m["move"], rest=m["rest"],
-                                 lead=m["lead"], sample_period=h)
-    cycles = int(config["cycles"])
-    prog, _ = repeat_program(one, cycles)
+    cvals, h, one, prog, cycles = _run_program(config)
     n1, n = len(one.u_ref), len(prog.u_ref)
     plant_start = dict(config["plant"])
     drift = {name: (float(plant_start[name]), float(end))
