@@ -300,3 +300,30 @@ def test_closed_loop_on_a_family_plant_where_the_unsupervised_law_diverges():
     assert max(J["off"][e] / J["ff"][e] for e in J["ff"]) > 10.0
     for e in J["ff"]:
         assert J["on"][e] <= 1.1 * J["ff"][e] + floor, (e, J["on"][e], J["ff"][e])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known bug, found in the final re-measure of the faults (sensor bias step, seeds 6 "
+    "and 9): `hold` is cleared only by the growth tests, which run only while alpha > 0, "
+    "so a hold set just before the authority falls to 0 (a transient) latches and the "
+    "authority never rises again"))
+def test_hold_does_not_latch_once_the_authority_is_zero():
+    # a growing passive vibration sets the hold (as in the test above) ...
+    s = _qualified()
+    s.s = SafetySettings(rise_samples=400)
+    s.alpha = 0.5
+    for t in range(600):
+        y = 0.1 * 1.001 ** t * math.sin(W * (t + 400))
+        s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
+    assert s.hold and not s.tripped
+    # ... then a transient (not adaptive) takes the authority to 0 ...
+    for t in range(100):
+        y = 0.1 * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 1.0, False, False, NOISE)
+    assert s.alpha == 0.0
+    # ... and back in the adaptive mode, with a decaying vibration, no trip and the
+    # correction at 0 (it cannot be what grows), the authority must be earned again
+    for t in range(800):
+        y = 0.1 * 0.999 ** t * math.sin(W * t)
+        s.update(y, 0.01 * y, 0.0, 1.0, False, True, NOISE)
+    assert not s.tripped and s.alpha > 0.0
