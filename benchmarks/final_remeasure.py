@@ -33,18 +33,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sac_fmu.campaign.ablation import checkout_id  # noqa: E402
 SPEC = ROOT / "campaigns" / "faults_seeds.toml"
-
-
-def _commit() -> str:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=ROOT, check=True,
-                             capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=ROOT, check=True, capture_output=True, text=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return rev + ("-dirty" if dirty.strip() else "")
 
 
 def _load() -> str:
@@ -110,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--seeds must be integers separated by commas, got {args.seeds!r}")
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    lines = [f"# Final re-measures (commit {_commit()})", ""]
+    lines = [f"# Final re-measures (commit {checkout_id(ROOT)})", ""]
     if args.only in (None, "faults"):
         load = _load()
         text, _ = faults(args.out, args.dist, args.workers, seeds)

@@ -24,10 +24,10 @@ from typing import Sequence
 
 from scenarios.ablation import STEPS, family_aliases, family_spec, family_variants
 
-__all__ = ["family_summary", "run_family", "main"]
+__all__ = ["checkout_id", "family_summary", "run_family", "main"]
 
 
-def _commit(root: Path) -> str:
+def checkout_id(root: Path) -> str:
     """``git describe``-like id of the checkout: the commit hash, ``-dirty`` if modified."""
     try:
         rev = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, check=True,
@@ -131,7 +131,7 @@ def run_family(dist: Path = Path("dist"), out: Path = Path("results/ablation-fam
                        stream=stream)
     _, runs, _ = prepare(spec, dist)
     rows = result_rows(runs, ResultStore(out / "campaign" / "runs.jsonl").results)
-    summary = family_summary(rows, plants, _commit(Path(__file__).resolve().parents[2]),
+    summary = family_summary(rows, plants, checkout_id(Path(__file__).resolve().parents[2]),
                              res.elapsed)
     (out / "summary.md").write_text(summary)
     return summary
