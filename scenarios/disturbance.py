@@ -226,13 +226,16 @@ def run_fmu_plant(dist: Path, plant: str | dict, seed: int = 0, short: bool = Fa
     else:
         preset, params = "tunable", dict(plant)
         pp = family_plant_parameters(params, seed=int(seed))
+    # the input port of the plant instance of the current run: made at its first
+    # sample (k = 0) and never reused across runs (a port keyed by id() could meet
+    # a later instance at the freed one's address, and write into a freed FMU)
     ports: dict = {}
 
     def on_step(k: int, plant_fmu: Any, _ctrl: Any) -> None:
-        port = ports.get(id(plant_fmu))
-        if port is None:
-            port = ports[id(plant_fmu)] = plant_fmu.port(["base_acceleration", "probe_force"])
-        port.set((ab[k], pf[k]))
+        if k == 0 or ports.get("fmu") is not plant_fmu:
+            ports["fmu"] = plant_fmu
+            ports["port"] = plant_fmu.port(["base_acceleration", "probe_force"])
+        ports["port"].set((ab[k], pf[k]))
 
     runs = {}
     for name, ctrl in (("ff", dict(values, enable_control=False)), ("fb", values)):
