@@ -283,6 +283,10 @@ class SafetySupervisor(Part):
                 # the energy above that of 96 samples ago, with no jump (an onset or an
                 # impulse: a pair ratio above _JUMP) in between: the authority is held
                 self.hold = total > 1.0 and max(pr) < _JUMP
+        if done and self.alpha == 0.0:
+            # the growth tests run only while the correction acts: at zero authority
+            # nothing they found can still hold the rise back (else the hold latches)
+            self.hold = False
         if self.alpha > 0.0 and self.limit_count >= s.limit_run:
             hurt = True
         self.hurt = hurt

@@ -302,11 +302,6 @@ def test_closed_loop_on_a_family_plant_where_the_unsupervised_law_diverges():
         assert J["on"][e] <= 1.1 * J["ff"][e] + floor, (e, J["on"][e], J["ff"][e])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known bug, found in the final re-measure of the faults (sensor bias step, seeds 6 "
-    "and 9): `hold` is cleared only by the growth tests, which run only while alpha > 0, "
-    "so a hold set just before the authority falls to 0 (a transient) latches and the "
-    "authority never rises again"))
 def test_hold_does_not_latch_once_the_authority_is_zero():
     # a growing passive vibration sets the hold (as in the test above) ...
     s = _qualified()
