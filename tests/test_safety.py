@@ -322,3 +322,66 @@ def test_hold_does_not_latch_once_the_authority_is_zero():
         y = 0.1 * 0.999 ** t * math.sin(W * t)
         s.update(y, 0.01 * y, 0.0, 1.0, False, True, NOISE)
     assert not s.tripped and s.alpha > 0.0
+
+
+def _random_mode(n, seed, zeta=0.01, amp=0.1):
+    """A lightly damped mode at W driven by white noise (floor vibration).
+
+    Returns the vibration, shape (n,), and the variance of its innovation (what the
+    controller's residual variance estimates: the ``noise_var`` of the tests)."""
+    import scipy.signal
+    r = math.exp(-zeta * W)
+    x = scipy.signal.lfilter([1.0], [1.0, -2 * r * math.cos(W), r * r],
+                             np.random.default_rng(seed).standard_normal(n + 2000))[2000:]
+    k = amp / np.std(x)
+    return k * x, k * k
+
+
+def _false_trips(s, mode):
+    """Trips of ``s`` on ``mode`` (from :func:`_random_mode`) with the authority held up
+    (each trip restored at once)."""
+    trips = 0
+    y, var = mode
+    for v in y:
+        s.update(float(v), 0.01 * float(v), -float(v), 1.0, False, True, var)
+        if s.hurt:
+            trips += 1
+            s.tripped, s.alpha, s.ceiling, s.renewed = False, 1.0, 1.0, True
+    return trips
+
+
+def test_disturbance_level_is_learned_only_from_rises_at_zero_authority():
+    # a ring-down left alone never rises: nothing is learned, the floor is the noise's
+    s = SafetySupervisor(SafetySettings())
+    for t in range(3000):
+        s.update(0.1 * 0.998 ** t * math.sin(W * t), 0.0, 0.0, 1.0, False, True, NOISE)
+    assert s.alpha == 0.0 and s.nat_level == 0.0
+    assert s.floor(NOISE) == pytest.approx(4.0 * _LAG * NOISE)
+    # a randomly driven mode left alone rises: the level of its rises is learned, of the
+    # order of its mean power (0.1^2 here) and above it (the rises reach its high envelope)
+    y, var = _random_mode(3000, seed=1)
+    for v in y:
+        s.update(float(v), float(v), 0.0, 1.0, False, True, var)
+    assert s.alpha == 0.0 and 0.01 < s.nat_level < 0.1
+    assert s.floor(var) == pytest.approx(_LAG * s.nat_level)
+    # at authority > 0 nothing is learned (the correction could be what rises)
+    q = _qualified()
+    _false_trips(q, _random_mode(3000, seed=1))
+    assert q.nat_level == 0.0
+
+
+def test_learned_thresholds_remove_the_false_trips_but_not_a_real_growth():
+    learned = SafetySupervisor(SafetySettings())
+    y, var = _random_mode(4000, seed=2)          # the disturbance alone, no authority
+    for v in y:
+        learned.update(float(v), float(v), 0.0, 1.0, False, True, var)
+    fresh = _qualified()
+    learned.model_renewed()
+    learned.tripped, learned.alpha, learned.ceiling = False, 1.0, 1.0
+    other = _random_mode(8000, seed=3)           # the same disturbance, another draw
+    assert _false_trips(fresh, other) > 0        # the fixed thresholds call its wander a hurt
+    assert _false_trips(learned, other) == 0
+    # an unstable loop (energy x1.06 per 12-sample block) trips once above that level
+    t = _run(learned, 1.0025, n=3000, amp=0.01)
+    assert t is not None
+    assert (0.01 * 1.0025 ** t) ** 2 / 2 > learned.nat_level   # its power at the trip
