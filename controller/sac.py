@@ -98,8 +98,7 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 4: the state is {part name: part state} (controller.part.Part)
 # 5: the safety part keeps 9 block energies (the creep test) and its hold flag
 # 6: the order rule's robust boundary (OrderSupervisor: changes, vetoes, holdoff)
-# 7: the safety part learns the disturbance level at zero authority (nat_level)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-7"
+_STATE_VERSION = "SupervisoryAdaptiveController-state-6"
 
 
 class SupervisoryAdaptiveController:

@@ -18,8 +18,7 @@ Hurt tests (any one trips the supervisor)
   ``B_k = sum y_c^2`` over consecutive blocks of ``D = _LAG`` samples, at
   the end of each block (all ``M + 1 = _LAGS + 1`` blocks in the passive
   phase, the authority above 0, ``b = c D sigma^2`` a noise floor with
-  ``c = _FLOOR`` and ``sigma^2`` the residual variance of the identifier;
-  under a disturbance, see below)::
+  ``c = _FLOOR`` and ``sigma^2`` the residual variance of the identifier)::
 
       G = B_k / (B_{k-M} + b) > g    and    max_j B_{k-j} / (B_{k-j-1} + b) < G^(3/4)
 
@@ -50,23 +49,6 @@ Hurt tests (any one trips the supervisor)
   (a pair ratio above ``_JUMP`` = 2: the onset of a vibration, an impulse)
   does not count as growth.
 
-Under a random disturbance
---------------------------
-A structure left alone only rings down, but under a random disturbance
-(floor vibration driving a lightly damped mode) the envelope of its
-vibration wanders: it rises from a trough, evenly over blocks, exactly as
-the tests above look for, and with the fixed floor ``b`` they trip on it
-again and again (8 trips in 16 s on the mid preset in the ``disturbance``
-scenario, the authority above 0 on 4% of the samples).  So while the
-authority is 0 the supervisor learns how high the vibration rises when left
-alone: at every block end with ``G_L > 1`` and no jump, the level
-``E_nat = P_0 / 2D`` reached (V^2 per sample), kept as a maximum forgotten
-over ``_NAT_MEMORY`` samples at zero authority, never changed while the
-correction acts.  The tests' floor becomes ``b = D max(c sigma^2, E_nat)``
-(:meth:`SafetySupervisor.floor`): with the correction acting, only a growth
-above what the disturbance alone reaches counts.  A ring-down never rises,
-so with no disturbance nothing is learned and the tests are those above.
-
 Reaction and return
 -------------------
 On a trip the authority falls linearly to 0 within ``safety_fall_samples``
@@ -94,7 +76,6 @@ correction earned on +X is carried into it.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from controller.part import Part
@@ -122,10 +103,6 @@ _QUALIFY_FLOOR = 20.0
 _CEILING_FACTOR = 0.1
 #: Samples for the authority ceiling to recover from 0 to 1 after a trip.
 _CEILING_RECOVERY = 4000.0
-#: Memory (samples at zero authority) of the disturbance level learned from its rises.
-_NAT_MEMORY = 2000.0
-#: Multiple of the learned disturbance level added to the tests' noise floor.
-_NAT_FLOOR = 1.0
 #: Largest authority ever given (a gain margin on the plant of 1 / _MAX_AUTHORITY for
 #: a loop of model and law that is stable at full authority).
 _MAX_AUTHORITY = 0.5
@@ -192,7 +169,7 @@ class SafetySupervisor(Part):
 
     FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
               "passive", "limit_count", "us_prev", "hurt", "ceiling", "since_trip", "_ey_lag",
-              "hold", "nat_level")
+              "hold")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -213,7 +190,6 @@ class SafetySupervisor(Part):
         self.hurt = False
         self.since_trip = 10 ** 9
         self.hold = False         # the energy grows in a passive phase: no rise
-        self.nat_level = 0.0      # V^2: level a disturbance alone raises y_c to (learned)
 
     def model_renewed(self) -> None:
         """Tell the supervisor that a newly estimated model is in use."""
@@ -230,31 +206,6 @@ class SafetySupervisor(Part):
         if self.s.enabled:
             self.tripped = True
             self.renewed = False
-
-    def floor(self, noise_var: float) -> float:
-        """Energy floor ``b`` of the growth tests per block (V^2).
-
-        The noise floor ``c D sigma^2`` or ``_NAT_FLOOR D`` times the disturbance
-        level learned at zero authority (:meth:`_learn_disturbance`), the larger.
-        """
-        return max(_FLOOR * max(noise_var, 0.0), _NAT_FLOOR * self.nat_level) * _LAG + 1e-300
-
-    def _learn_disturbance(self, g_long: float | None, pair: float) -> None:
-        """A block end at zero authority: the level of the vibration left alone.
-
-        A passive structure left alone only rings down (the energy of 24
-        samples never exceeds that of 96 samples before, ``G_L <= 1``); it rises,
-        without a jump, only under a random disturbance (the envelope of a
-        lightly damped mode driven by floor vibration wanders).  The level such
-        a rise reaches, ``P_0 / 2D`` per sample, forgotten over ``_NAT_MEMORY``
-        samples at zero authority, is added to the tests' floor: with the
-        correction acting, only a growth *above* what the disturbance alone
-        reaches counts as a hurt.  With no disturbance nothing is learned.
-        """
-        # E_nat <- max(d E_nat, P_0 / 2D) on a rise, d E_nat otherwise; d = exp(-D / memory)
-        self.nat_level *= math.exp(-_LAG / _NAT_MEMORY)
-        if g_long is not None and g_long > 1.0:
-            self.nat_level = max(self.nat_level, pair / (2 * _LAG))
 
     def update(self, yc: float, e2: float, u_c: float, u_s: float, at_limit: bool,
                adaptive: bool, noise_var: float) -> float:
@@ -310,38 +261,32 @@ class SafetySupervisor(Part):
             self.block = 0
         self.limit_count = self.limit_count + 1 if at_limit else 0
         hurt = False
-        if done and self.limit_count < s.limit_run:
+        if done and self.alpha > 0.0 and self.limit_count < s.limit_run:
             # the growth tests, at the end of a block (the limit test trips below)
-            floor = self.floor(noise_var)
+            self.hold = False
+            floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300
             n = len(ring)
             p0 = self.pos - 1          # newest block
-            self.hold = False
-            growth = creep = 0.0       # the statistics where their spread condition holds
-            g_long = None              # G_L, spread or not
+            ratios = [ring[(p0 - j) % n] / (ring[(p0 - j - 1) % n] + floor) for j in range(_LAGS)]
             if self.passive >= (_LAGS + 1) * _LAG:
-                ratios = [ring[(p0 - j) % n] / (ring[(p0 - j - 1) % n] + floor)
-                          for j in range(_LAGS)]
-                # (growth) G = B_k / (B_{k-M} + b), spread: every block ratio < G^(3/4)
+                # (growth) G = B_k / (B_{k-M} + b) > g, spread: every block ratio < G^(3/4)
                 total = ring[p0 % n] / (ring[(p0 - _LAGS) % n] + floor)
-                growth = total if max(ratios) < total ** 0.75 else 0.0
-            if self.passive >= (2 * _LONG + 2) * _LAG:
+                hurt = total > s.growth and max(ratios) < total ** 0.75
+            if not hurt and self.passive >= (2 * _LONG + 2) * _LAG:
                 # pair energies P_j = B_{k-2j} + B_{k-2j-1} (24 samples: less ripple of y^2)
                 pairs = [ring[(p0 - 2 * j) % n] + ring[(p0 - 2 * j - 1) % n]
                          for j in range(_LONG + 1)]
                 pr = [pairs[j] / (pairs[j + 1] + 2.0 * floor) for j in range(_LONG)]
-                # (creep) G_L = P_0 / (P_{M_L} + 2b), spread: every pair ratio < G_L^(1/2)
-                g_long = pairs[0] / (pairs[_LONG] + 2.0 * floor)
-                creep = g_long if max(pr) < g_long ** 0.5 else 0.0
-                if max(pr) >= _JUMP:
-                    g_long = None      # a jump (an onset, an impulse) is no creep
-            if self.alpha == 0.0:
-                # no correction acts: how high does the vibration rise when left alone?
-                self._learn_disturbance(g_long, pairs[0] if g_long is not None else 0.0)
-            else:
-                hurt = growth > s.growth or creep > _LONG_GROWTH
+                # (creep) G_L = P_0 / (P_{M_L} + 2b) > g_L, spread: every pair ratio < G_L^(1/2)
+                total = pairs[0] / (pairs[_LONG] + 2.0 * floor)
+                hurt = total > _LONG_GROWTH and max(pr) < total ** 0.5
                 # the energy above that of 96 samples ago, with no jump (an onset or an
-                # impulse) in between: the authority is held
-                self.hold = g_long is not None and g_long > 1.0
+                # impulse: a pair ratio above _JUMP) in between: the authority is held
+                self.hold = total > 1.0 and max(pr) < _JUMP
+        if done and self.alpha == 0.0:
+            # the growth tests run only while the correction acts: at zero authority
+            # nothing they found can still hold the rise back (else the hold latches)
+            self.hold = False
         if self.alpha > 0.0 and self.limit_count >= s.limit_run:
             hurt = True
         self.hurt = hurt
