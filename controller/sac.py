@@ -98,7 +98,8 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 4: the state is {part name: part state} (controller.part.Part)
 # 5: the safety part keeps 9 block energies (the creep test) and its hold flag
 # 6: the order rule's robust boundary (OrderSupervisor: changes, vetoes, holdoff)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-6"
+# 7: the safety part counts the samples left without authority after a creep at zero authority (disturbed)
+_STATE_VERSION = "SupervisoryAdaptiveController-state-7"
 
 
 class SupervisoryAdaptiveController:

@@ -49,6 +49,21 @@ Hurt tests (any one trips the supervisor)
   (a pair ratio above ``_JUMP`` = 2: the onset of a vibration, an impulse)
   does not count as growth.
 
+Under a random disturbance: no authority
+----------------------------------------
+A structure left alone (zero authority) only rings down.  Under a random
+disturbance (floor vibration driving a lightly damped mode) its envelope
+wanders, and a rise from a trough is an even growth over blocks, which the
+tests above cannot tell from a slowly unstable loop: they trip on it again
+and again, and every floor or threshold raised to stop that also hid real
+runaways (docs/defaults.md, "Why the authority is not earned under a
+disturbance").  So when the supervisor sees the structure *left alone*
+creep (the creep test's statistic and spread at zero authority, in a
+passive phase), it knows that its tests cannot judge now and gives no
+authority (*disturbed*) for ``_DISTURBED_MEMORY`` samples from the last
+such creep.  The hold is released at zero authority (it is set by the
+growth tests, which run only while the correction acts; it used to latch).
+
 Reaction and return
 -------------------
 On a trip the authority falls linearly to 0 within ``safety_fall_samples``
@@ -103,6 +118,8 @@ _QUALIFY_FLOOR = 20.0
 _CEILING_FACTOR = 0.1
 #: Samples for the authority ceiling to recover from 0 to 1 after a trip.
 _CEILING_RECOVERY = 4000.0
+#: Samples (5 s) without a rise of the authority after the structure, left alone, crept up.
+_DISTURBED_MEMORY = 2000
 #: Largest authority ever given (a gain margin on the plant of 1 / _MAX_AUTHORITY for
 #: a loop of model and law that is stable at full authority).
 _MAX_AUTHORITY = 0.5
@@ -161,6 +178,9 @@ class SafetySupervisor(Part):
         Largest authority allowed now (cut on a trip, recovering).
     tripped, hurt : bool
         Waiting for a model that predicts; the correction hurt this sample.
+    disturbed : int
+        Samples left without a rise of the authority: the structure, left alone,
+        crept up (a random disturbance, which the tests cannot judge).
     trips : int
         Number of trips so far.
     since_trip : int
@@ -169,7 +189,7 @@ class SafetySupervisor(Part):
 
     FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
               "passive", "limit_count", "us_prev", "hurt", "ceiling", "since_trip", "_ey_lag",
-              "hold")
+              "hold", "disturbed")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -190,6 +210,7 @@ class SafetySupervisor(Part):
         self.hurt = False
         self.since_trip = 10 ** 9
         self.hold = False         # the energy grows in a passive phase: no rise
+        self.disturbed = 0        # samples left without authority: a disturbance was seen
 
     def model_renewed(self) -> None:
         """Tell the supervisor that a newly estimated model is in use."""
@@ -239,6 +260,7 @@ class SafetySupervisor(Part):
         if not s.enabled:
             return 1.0
         self.since_trip += 1
+        self.disturbed = max(0, self.disturbed - 1)
         gq = 1.0 / _Q_MEMORY
         self.qe += gq * (e2 * e2 - self.qe)
         self.qy += gq * (yc * yc - self.qy)
@@ -287,6 +309,19 @@ class SafetySupervisor(Part):
             # the growth tests run only while the correction acts: at zero authority
             # nothing they found can still hold the rise back (else the hold latches)
             self.hold = False
+            if self.passive >= (2 * _LONG + 2) * _LAG:
+                floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300
+                n = len(ring)
+                p0 = self.pos - 1
+                pairs = [ring[(p0 - 2 * j) % n] + ring[(p0 - 2 * j - 1) % n]
+                         for j in range(_LONG + 1)]
+                pr = [pairs[j] / (pairs[j + 1] + 2.0 * floor) for j in range(_LONG)]
+                total = pairs[0] / (pairs[_LONG] + 2.0 * floor)
+                # (disturbed) a creep while nothing acts: the structure left alone rises,
+                # which only an outside random disturbance does; the growth tests cannot
+                # tell that wander from a correction that hurts, so no authority for now
+                if total > _LONG_GROWTH and max(pr) < total ** 0.5:
+                    self.disturbed = _DISTURBED_MEMORY
         if self.alpha > 0.0 and self.limit_count >= s.limit_run:
             hurt = True
         self.hurt = hurt
@@ -308,6 +343,6 @@ class SafetySupervisor(Part):
             # (out of the adaptive mode the law is not applied: the authority is earned
             # again, from 0, when it comes back)
             self.alpha = max(0.0, self.alpha - 1.0 / s.fall_samples)
-        elif not self.hold:
+        elif not self.hold and not self.disturbed:
             self.alpha = min(self.ceiling, self.alpha + 1.0 / s.rise_samples)
         return self.alpha

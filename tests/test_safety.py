@@ -322,3 +322,55 @@ def test_hold_does_not_latch_once_the_authority_is_zero():
         y = 0.1 * 0.999 ** t * math.sin(W * t)
         s.update(y, 0.01 * y, 0.0, 1.0, False, True, NOISE)
     assert not s.tripped and s.alpha > 0.0
+
+
+def _random_mode(n, seed, zeta=0.01, amp=0.1):
+    """A lightly damped mode at W driven by white noise (floor vibration), shape (n,),
+    and the variance of its innovation (what the residual variance estimates)."""
+    import scipy.signal
+    r = math.exp(-zeta * W)
+    x = scipy.signal.lfilter([1.0], [1.0, -2 * r * math.cos(W), r * r],
+                             np.random.default_rng(seed).standard_normal(n + 2000))[2000:]
+    k = amp / np.std(x)
+    return k * x, k * k
+
+
+def test_growth_tests_trip_on_a_randomly_driven_mode():
+    # why a disturbance must be recognised: with the correction doing nothing (u_c = 0)
+    # the wander of a randomly driven mode's envelope trips the tests again and again
+    s = _qualified()
+    y, var = _random_mode(8000, seed=3)
+    trips = 0
+    for v in y:
+        s.update(float(v), 0.01 * float(v), 0.0, 1.0, False, True, var)
+        if s.hurt:
+            trips += 1
+            s.tripped, s.alpha, s.ceiling, s.renewed = False, 1.0, 1.0, True
+    assert trips > 50
+
+
+def test_a_creep_at_zero_authority_withholds_the_authority():
+    from controller.safety import _DISTURBED_MEMORY
+    # a randomly driven mode while no model has qualified yet (zero authority): seen
+    s = SafetySupervisor(SafetySettings(rise_samples=50))
+    y, var = _random_mode(3000, seed=5)
+    seen = 0
+    for v in y[:1000]:
+        s.update(float(v), 0.01 * float(v), 0.0, 1.0, False, True, var)
+        seen = max(seen, s.disturbed)
+    assert seen == _DISTURBED_MEMORY
+    # then a model that predicts (it qualifies), but no authority while the mode wanders
+    s.model_renewed()
+    for v in y[1000:]:
+        assert s.update(float(v), 0.01 * float(v), 0.0, 1.0, False, True, var) == 0.0
+    assert not s.tripped and s.disturbed > 0
+    # the memory runs out on a ring-down (it never creeps): authority again
+    for t in range(_DISTURBED_MEMORY + 200):
+        s.update(0.1 * 0.9995 ** t * math.sin(W * t), 0.0, 0.0, 1.0, False, True, NOISE)
+    assert s.disturbed == 0 and s.alpha > 0.0
+    # a ring-down from the start never creeps: the same model gets its authority at once
+    r = SafetySupervisor(SafetySettings(rise_samples=50))
+    r.model_renewed()
+    for t in range(400):
+        r.update(0.1 * 0.999 ** t * math.sin(W * t), 0.0, 0.0, 1.0, False, True, NOISE)
+    assert r.disturbed == 0 and r.alpha > 0.0
