@@ -228,6 +228,17 @@ class SafetySupervisor(Part):
             self.tripped = True
             self.renewed = False
 
+    def _creep(self, floor: float) -> tuple[float, float]:
+        """The creep statistic of the newest blocks: ``(G_L, max_j P_j / (P_{j+1} + 2b))``.
+
+        Pair energies ``P_j = B_{k-2j} + B_{k-2j-1}`` (24 samples: less ripple of
+        ``y^2`` at the arm modes), ``b = floor`` (V^2 per block).
+        """
+        ring, n, p0 = self._ey_lag, len(self._ey_lag), self.pos - 1
+        pairs = [ring[(p0 - 2 * j) % n] + ring[(p0 - 2 * j - 1) % n] for j in range(_LONG + 1)]
+        pr = [pairs[j] / (pairs[j + 1] + 2.0 * floor) for j in range(_LONG)]
+        return pairs[0] / (pairs[_LONG] + 2.0 * floor), max(pr)
+
     def update(self, yc: float, e2: float, u_c: float, u_s: float, at_limit: bool,
                adaptive: bool, noise_var: float) -> float:
         """One sample; returns the authority for the next sample's correction.
@@ -295,32 +306,22 @@ class SafetySupervisor(Part):
                 total = ring[p0 % n] / (ring[(p0 - _LAGS) % n] + floor)
                 hurt = total > s.growth and max(ratios) < total ** 0.75
             if not hurt and self.passive >= (2 * _LONG + 2) * _LAG:
-                # pair energies P_j = B_{k-2j} + B_{k-2j-1} (24 samples: less ripple of y^2)
-                pairs = [ring[(p0 - 2 * j) % n] + ring[(p0 - 2 * j - 1) % n]
-                         for j in range(_LONG + 1)]
-                pr = [pairs[j] / (pairs[j + 1] + 2.0 * floor) for j in range(_LONG)]
+                total, pr_max = self._creep(floor)
                 # (creep) G_L = P_0 / (P_{M_L} + 2b) > g_L, spread: every pair ratio < G_L^(1/2)
-                total = pairs[0] / (pairs[_LONG] + 2.0 * floor)
-                hurt = total > _LONG_GROWTH and max(pr) < total ** 0.5
+                hurt = total > _LONG_GROWTH and pr_max < total ** 0.5
                 # the energy above that of 96 samples ago, with no jump (an onset or an
                 # impulse: a pair ratio above _JUMP) in between: the authority is held
-                self.hold = total > 1.0 and max(pr) < _JUMP
+                self.hold = total > 1.0 and pr_max < _JUMP
         if done and self.alpha == 0.0:
             # the growth tests run only while the correction acts: at zero authority
             # nothing they found can still hold the rise back (else the hold latches)
             self.hold = False
             if self.passive >= (2 * _LONG + 2) * _LAG:
-                floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300
-                n = len(ring)
-                p0 = self.pos - 1
-                pairs = [ring[(p0 - 2 * j) % n] + ring[(p0 - 2 * j - 1) % n]
-                         for j in range(_LONG + 1)]
-                pr = [pairs[j] / (pairs[j + 1] + 2.0 * floor) for j in range(_LONG)]
-                total = pairs[0] / (pairs[_LONG] + 2.0 * floor)
+                total, pr_max = self._creep(_FLOOR * _LAG * max(noise_var, 0.0) + 1e-300)
                 # (disturbed) a creep while nothing acts: the structure left alone rises,
                 # which only an outside random disturbance does; the growth tests cannot
                 # tell that wander from a correction that hurts, so no authority for now
-                if total > _LONG_GROWTH and max(pr) < total ** 0.5:
+                if total > _LONG_GROWTH and pr_max < total ** 0.5:
                     self.disturbed = _DISTURBED_MEMORY
         if self.alpha > 0.0 and self.limit_count >= s.limit_run:
             hurt = True
