@@ -294,10 +294,11 @@ class SafetySupervisor(Part):
             self.block = 0
         self.limit_count = self.limit_count + 1 if at_limit else 0
         hurt = False
+        # the tests' noise floor b = c D sigma^2 (V^2 per block)
+        floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300
         if done and self.alpha > 0.0 and self.limit_count < s.limit_run:
             # the growth tests, at the end of a block (the limit test trips below)
             self.hold = False
-            floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300
             n = len(ring)
             p0 = self.pos - 1          # newest block
             ratios = [ring[(p0 - j) % n] / (ring[(p0 - j - 1) % n] + floor) for j in range(_LAGS)]
@@ -317,7 +318,7 @@ class SafetySupervisor(Part):
             # nothing they found can still hold the rise back (else the hold latches)
             self.hold = False
             if self.passive >= (2 * _LONG + 2) * _LAG:
-                total, pr_max = self._creep(_FLOOR * _LAG * max(noise_var, 0.0) + 1e-300)
+                total, pr_max = self._creep(floor)
                 # (disturbed) a creep while nothing acts: the structure left alone rises,
                 # which only an outside random disturbance does; the growth tests cannot
                 # tell that wander from a correction that hurts, so no authority for now

@@ -126,13 +126,19 @@ def test_creep_boundary(r, trips):
         assert t <= (2 * _LONG + 3) * _LAG + 12
 
 
+def _at_half_authority():
+    """A qualified supervisor at authority 0.5, rising by 1/400 per sample."""
+    s = _qualified()
+    s.s = SafetySettings(rise_samples=400)
+    s.alpha = 0.5
+    return s
+
+
 def test_growing_energy_holds_the_authority():
     # below both trip thresholds (energy x1.21 per 96 samples < g_L) a growing passive
     # vibration stops the rise of the authority (and of its ceiling); a decaying one
     # lets it rise by 1/rise_samples per sample
-    s = _qualified()
-    s.s = SafetySettings(rise_samples=400)
-    s.alpha = 0.5
+    s = _at_half_authority()
     c0 = s.ceiling
     alphas = []
     for t in range(600):
@@ -142,9 +148,7 @@ def test_growing_energy_holds_the_authority():
     a = np.array(alphas)
     steps = np.diff(a[(2 * _LONG + 3) * _LAG:])
     assert s.hold and np.all(steps == 0.0) and s.ceiling == c0
-    s2 = _qualified()
-    s2.s = SafetySettings(rise_samples=400)
-    s2.alpha = 0.5
+    s2 = _at_half_authority()
     for t in range(200):
         y = 0.1 * 0.999 ** t * math.sin(W * (t + 400))
         s2.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
@@ -304,9 +308,7 @@ def test_closed_loop_on_a_family_plant_where_the_unsupervised_law_diverges():
 
 def test_hold_does_not_latch_once_the_authority_is_zero():
     # a growing passive vibration sets the hold (as in the test above) ...
-    s = _qualified()
-    s.s = SafetySettings(rise_samples=400)
-    s.alpha = 0.5
+    s = _at_half_authority()
     for t in range(600):
         y = 0.1 * 1.001 ** t * math.sin(W * (t + 400))
         s.update(y, 0.01 * y, -y, 1.0, False, True, NOISE)
