@@ -60,6 +60,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     # the on-line rule (order_robust, order_robust_ratio 1.0, order_persistence_down 30);
     # the defaults hold the order (order_persistence_down 100000)
     "online": {"order_persistence_down": 30, "order_robust": True},
+    "online60": {"order_persistence_down": 60, "order_robust": True},
 }
 
 

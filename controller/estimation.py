@@ -105,6 +105,14 @@ class DataHistory(Part):
         return phi, last
 
 
+#: Memory (samples) of the vibration energy of the order rule's excitation gate.
+_EXCITED_MEMORY = 32.0
+#: A decrease indication counts only while that energy is above this many sigma^2.
+_EXCITED_SNR = 10.0
+#: ... for this many consecutive samples (two thirds of the default order window N = 120).
+_EXCITED_RUN = 80
+
+
 class OrderSupervisor(Part):
     """F-test order indication and the order-change rule (the paper, section 2.3).
 
@@ -134,6 +142,22 @@ class OrderSupervisor(Part):
     and the indications of the next ``order_window`` samples are not counted
     (:attr:`holdoff`: the estimates the boundary judged are still in the window).
 
+    Excitation gate (a project addition).  An F-test can only find the modes
+    the window's data carry: once the vibration has rung down to the noise
+    floor, every order explains the window alike and the test indicates
+    order 1-2, which says nothing of the modes the next move will excite.  A
+    decrease indication (``order_excitation``) therefore counts only while
+    the structure is *excited*: the exponentially weighted energy of ``y_c``
+    (memory ``_EXCITED_MEMORY`` = 32 samples, :meth:`observe`) has been above
+    ``_EXCITED_SNR`` = 10 times the residual variance ``sigma^2`` for the
+    last ``_EXCITED_RUN`` = 80 samples (most of the F-test's window of 120
+    carries the vibration); any other indication of a decrease ends the run
+    of them, as an indication of the order in use does.  Increases are not
+    gated (noise alone does not indicate one).  With an excitation of 20-40
+    samples instead, the extended arm fell to order 4-5 at the onset of a
+    move and the long run's first minute had 2.8x the J of the held order
+    (``docs/algorithm.md``).
+
     Attributes
     ----------
     selector : OrderSelector
@@ -147,10 +171,16 @@ class OrderSupervisor(Part):
         Order changes made, and changes refused by the robust boundary.
     holdoff : int
         Samples left in which indications are not counted (after a veto).
+    energy : float
+        EW energy of ``y_c`` (V^2, memory ``_EXCITED_MEMORY``).
+    noise_var : float
+        The residual variance ``sigma^2`` last observed (V^2; 0: not known yet).
+    excited_run : int
+        Consecutive samples with ``energy > _EXCITED_SNR noise_var``.
     """
 
     FIELDS = ("accepted", "streak_dir", "streak_count", "streak_target", "changes", "vetoes",
-              "holdoff")
+              "holdoff", "energy", "noise_var", "excited_run")
     BLOCKS = ("selector",)
 
     def __init__(self, p: ControllerParameters) -> None:
@@ -161,6 +191,7 @@ class OrderSupervisor(Part):
         self.supervise = p.supervise_order
         self.persistence_up = p.order_persistence
         self.persistence_down = p.order_persistence_down
+        self.gate = p.supervise_order and p.order_excitation
         self.accepted = p.n_init
         self.streak_dir = 0
         self.streak_count = 0
@@ -168,16 +199,40 @@ class OrderSupervisor(Part):
         self.changes = 0
         self.vetoes = 0
         self.holdoff = 0
+        self.energy = 0.0
+        self.noise_var = 0.0
+        self.excited_run = 0
         self._ident: Callable[[], DDSIdentifier] | None = None
 
     def bind(self, ident: Callable[[], DDSIdentifier]) -> None:
         """Give the rule access to the identifier's estimates (``ident()`` returns it)."""
         self._ident = ident
 
+    def observe(self, yc: float, noise_var: float) -> None:
+        """One sample of the vibration ``y_c`` (V) and the residual variance ``sigma^2``
+        (V^2), for the excitation gate (every sample, estimating or not)."""
+        # E(t) = E(t-1) + (y_c^2 - E(t-1)) / M,  M = _EXCITED_MEMORY
+        self.energy += (yc * yc - self.energy) / _EXCITED_MEMORY
+        self.noise_var = max(float(noise_var), 0.0)
+        self.excited_run = self.excited_run + 1 if self._above_noise() else 0
+
+    def _above_noise(self) -> bool:
+        return self.noise_var == 0.0 or self.energy > _EXCITED_SNR * self.noise_var
+
+    @property
+    def excited(self) -> bool:
+        """The vibration has been well above the noise floor (``E > _EXCITED_SNR sigma^2``,
+        or ``sigma^2`` not known yet) for the last ``_EXCITED_RUN`` samples."""
+        return self.excited_run >= _EXCITED_RUN
+
     def update(self, loss_increments: Any) -> int:
         """One sample of the loss increments (V^2, shape (n_max,)); returns the accepted order."""
         self.selector.update(loss_increments)
-        self.accept(self.selector.order_test)
+        k_test = self.selector.order_test
+        if self.gate and k_test < self.accepted and not self.excited:
+            # the excitation gate: a window at the noise floor is no evidence for a decrease
+            k_test = self.accepted
+        self.accept(k_test)
         return self.accepted
 
     def accept(self, k_test: int) -> None:

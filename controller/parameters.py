@@ -154,9 +154,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "control weight R of eq. (9); relative to the model gain if relative_weight"),
     _S("order_persistence", int, 3, 1, 100000, "sample",
        "consecutive F-test indications N_f needed to accept an order increase"),
-    _S("order_persistence_down", int, 100000, 1, 1000000, "sample",
-       "consecutive F-test indications needed to accept an order decrease (100000: the "
-       "order held at n_init; 30 with order_robust: the on-line rule of docs/algorithm.md)"),
+    _S("order_persistence_down", int, 60, 1, 1000000, "sample",
+       "consecutive F-test indications, each with the vibration above the noise floor, "
+       "needed to accept an order decrease (100000: the order held at n_init)"),
     _S("order_robust", bool, True, None, None, "",
        "robust boundary of the order rule: a decrease only if the controller on the lower "
        "order suffices on the higher-order estimate, an increase only if the controller in "
@@ -165,6 +165,10 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "a lower order's controller suffices on a higher-order estimate if the energy of "
        "its response to an input impulse is at most this multiple of that under the "
        "higher order's controller"),
+    _S("order_excitation", bool, True, None, None, "",
+       "excitation gate of the order rule: a decrease indication counts only after the "
+       "vibration energy has been above 10 sigma^2 for 80 samples (a window at the noise "
+       "floor is no evidence for a lower order)"),
     _S("change_window_1", int, 50, 2, 100000, "sample",
        "older window N_1 of the residual variance F-test (eqs. 12-13)"),
     _S("change_window_2", int, 50, 2, 100000, "sample",
@@ -308,6 +312,7 @@ class ControllerParameters:
     order_persistence_down: int = _default("order_persistence_down")
     order_robust: bool = _default("order_robust")
     order_robust_ratio: float = _default("order_robust_ratio")
+    order_excitation: bool = _default("order_excitation")
     change_window_1: int = _default("change_window_1")
     change_window_2: int = _default("change_window_2")
     change_f_alpha: float = _default("change_f_alpha")
@@ -453,8 +458,9 @@ _PAPER_VALUES: dict[str, Any] = dict(
     # item 4: supervision; N_f = 3 in both directions ("greater than N_f")
     order_persistence=3,
     order_persistence_down=3,
-    # the robust boundary of the order rule is this project's addition
+    # the robust boundary and the excitation gate of the order rule are this project's additions
     order_robust=False,
+    order_excitation=False,
     change_window_1=50,
     change_window_2=50,
     change_f_alpha=2.73,

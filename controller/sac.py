@@ -99,7 +99,8 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 5: the safety part keeps 9 block energies (the creep test) and its hold flag
 # 6: the order rule's robust boundary (OrderSupervisor: changes, vetoes, holdoff)
 # 7: the safety part counts the samples left without authority after a creep at zero authority (disturbed)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-7"
+# 8: the order rule's excitation gate (OrderSupervisor: energy, noise_var)
+_STATE_VERSION = "SupervisoryAdaptiveController-state-8"
 
 
 class SupervisoryAdaptiveController:
@@ -290,6 +291,7 @@ class SupervisoryAdaptiveController:
         tr.update(stuck, model, yc, y2)
 
         # 8. estimation with the applied input (du with increment_model), order rule
+        self.order.observe(yc, change.res_var)
         w = u - hist.u_prev if p.increment_model else u
         if est.update(yc, w, in_window and not stuck):
             self.order.update(est.ident.loss_increments)

@@ -43,7 +43,7 @@ from scenarios import cosim
 from scenarios.closed_loop import standard_cycles
 from scenarios.metrics import EVENT_NAMES, compare_runs
 
-__all__ = ["STEPS", "ablation_steps", "leave_one_out", "family_variants", "family_aliases",
+__all__ = ["STEPS", "DEFAULTS_STEP", "ablation_steps", "leave_one_out", "family_variants", "family_aliases",
            "family_spec", "run"]
 
 #: The project's additions, in the order they are added to the paper preset:
@@ -79,9 +79,14 @@ STEPS: tuple[tuple[str, str, Mapping[str, Any]], ...] = (
     ("+ order pinned at 12", "n_max = n_init = 12, decreases after 100000 "
      "indications (the robust boundary on, inert while the order is held)",
      {"n_max": 12, "n_init": 12, "order_persistence_down": 100000, "order_robust": True}),
-    ("+ safety supervisor (= defaults)", "authority of the correction: dropped when it "
+    ("+ safety supervisor", "authority of the correction: dropped when it "
      "hurts, back only on a model that predicts", {"safety": True}),
+    ("+ order on-line (= defaults)", "decreases after 60 indications, each with the "
+     "vibration above the noise floor (excitation gate)",
+     {"order_persistence_down": 60, "order_excitation": True}),
 )
+#: The label of the last step (the defaults).
+DEFAULTS_STEP: str = STEPS[-1][0]
 
 #: Arm presets (plant FMUs).
 ARMS: tuple[str, ...] = ("retracted", "mid", "extended")
@@ -341,7 +346,7 @@ def run(dist: Path = Path("dist"), out: Path = Path("results/ablation"), short: 
               "(mean J improvement over the four events, and the worst event).", ""]
     lrows = []
     for label, _ in loo:
-        key = "+ safety supervisor (= defaults)" if label == "defaults" else label
+        key = DEFAULTS_STEP if label == "defaults" else label
         cells = [label]
         for arm in arms:
             v = [100 * by[(key, arm, e)]["J_improvement"] for e in EVENT_NAMES]

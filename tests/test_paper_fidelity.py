@@ -344,7 +344,7 @@ def test_ablation_scenario_rows_equal_direct_runs(sac_dist, tmp_path):
     assert len(rows) == len(ablation.STEPS) * len(EVENT_NAMES)
     prog = MotionProgram.standard(short=True)
     w = cosim.run_uncontrolled(sac_dist, "mid", prog.u_ref, prog.sample_period, 0)
-    for step, preset in (("paper", "paper"), ("+ safety supervisor (= defaults)", "default")):
+    for step, preset in (("paper", "paper"), (ablation.DEFAULTS_STEP, "default")):
         c = cosim.run_controlled(sac_dist, "mid", prog.u_ref, prog.direction,
                                  prog.sample_period, cosim.controller_start_values(preset))
         m = compare_runs(w["y"], c["y"], w["velocity"], c["velocity"], prog.events,
