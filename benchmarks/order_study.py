@@ -60,7 +60,10 @@ CONFIGS: dict[str, dict[str, Any]] = {
     # the on-line rule (order_robust, order_robust_ratio 1.0, order_persistence_down 30);
     # the defaults hold the order (order_persistence_down 100000)
     "online": {"order_persistence_down": 30, "order_robust": True},
+    # the on-line rule with the excitation gate (order_excitation, on by default)
     "online60": {"order_persistence_down": 60, "order_robust": True},
+    "online60_nogate": {"order_persistence_down": 60, "order_robust": True,
+                        "order_excitation": False},
 }
 
 

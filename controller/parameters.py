@@ -154,9 +154,10 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "control weight R of eq. (9); relative to the model gain if relative_weight"),
     _S("order_persistence", int, 3, 1, 100000, "sample",
        "consecutive F-test indications N_f needed to accept an order increase"),
-    _S("order_persistence_down", int, 60, 1, 1000000, "sample",
-       "consecutive F-test indications, each with the vibration above the noise floor, "
-       "needed to accept an order decrease (100000: the order held at n_init)"),
+    _S("order_persistence_down", int, 100000, 1, 1000000, "sample",
+       "consecutive F-test indications needed to accept an order decrease (100000: the "
+       "order held at n_init; 60 with order_robust and order_excitation: the on-line rule "
+       "of docs/algorithm.md)"),
     _S("order_robust", bool, True, None, None, "",
        "robust boundary of the order rule: a decrease only if the controller on the lower "
        "order suffices on the higher-order estimate, an increase only if the controller in "

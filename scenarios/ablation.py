@@ -77,13 +77,12 @@ STEPS: tuple[tuple[str, str, Mapping[str, Any]], ...] = (
     ("+ model interval 32", "model in use renewed every 32 samples while estimating",
      {"model_interval": 32}),
     ("+ order pinned at 12", "n_max = n_init = 12, decreases after 100000 "
-     "indications (the robust boundary on, inert while the order is held)",
-     {"n_max": 12, "n_init": 12, "order_persistence_down": 100000, "order_robust": True}),
-    ("+ safety supervisor", "authority of the correction: dropped when it "
+     "indications (the robust boundary and the excitation gate on, inert while the order "
+     "is held)",
+     {"n_max": 12, "n_init": 12, "order_persistence_down": 100000, "order_robust": True,
+      "order_excitation": True}),
+    ("+ safety supervisor (= defaults)", "authority of the correction: dropped when it "
      "hurts, back only on a model that predicts", {"safety": True}),
-    ("+ order on-line (= defaults)", "decreases after 60 indications, each with the "
-     "vibration above the noise floor (excitation gate)",
-     {"order_persistence_down": 60, "order_excitation": True}),
 )
 #: The label of the last step (the defaults).
 DEFAULTS_STEP: str = STEPS[-1][0]
