@@ -208,6 +208,15 @@ class OrderSupervisor(Part):
         """Give the rule access to the identifier's estimates (``ident()`` returns it)."""
         self._ident = ident
 
+    def new_direction(self) -> None:
+        """The first move in a travel direction: its order is learnt from its own data,
+        starting at ``n_init`` as at a cold start (inert while the order is held there)."""
+        self.accepted = self._p.n_init
+        self.streak_dir = 0
+        self.streak_count = 0
+        self.streak_target = self.accepted
+        self.holdoff = 0
+
     def observe(self, yc: float, noise_var: float) -> None:
         """One sample of the vibration ``y_c`` (V) and the residual variance ``sigma^2``
         (V^2), for the excitation gate (every sample, estimating or not)."""

@@ -247,8 +247,10 @@ class SupervisoryAdaptiveController:
             if abrupt:
                 tr.enter()
             if reversal:
-                # the first move in this direction: no model shown here yet
+                # the first move in this direction: no model shown here yet, and its
+                # order is learnt from its own data
                 self.safety.new_direction()
+                self.order.new_direction()
             model.renew(self.order.accepted, first, est.estimating, since == 0)
         if est.estimating and model.since_renewal == 0:
             self.safety.model_renewed()

@@ -343,6 +343,97 @@ def test_robust_boundary_vetoes_and_keeps_the_order():
         assert plain.accepted == 2
 
 
+class _StubSelector:
+    """An F-test that always indicates ``order`` (the gate is tested apart from the test)."""
+
+    def __init__(self, order):
+        self.order_test = order
+
+    def update(self, increments):
+        pass
+
+
+def _gated(**kw):
+    sup, p = _supervisor({}, order_robust=False, **kw)
+    sup.selector = _StubSelector(2)
+    return sup, p
+
+
+def test_excitation_gate_opens_after_the_analytic_number_of_samples():
+    """EW energy of a constant y_c = a (memory M = 32): E(m) = a^2 (1 - (1 - 1/M)^m) after
+    m samples; the gate opens on the 80th consecutive sample with E > 10 sigma^2."""
+    from controller import estimation as est
+
+    a, s2 = 1.0, 0.05
+    M, snr, run = est._EXCITED_MEMORY, est._EXCITED_SNR, est._EXCITED_RUN
+    # first m with a^2 (1 - (1 - 1/M)^m) > snr s2
+    m_star = math.floor(math.log(1.0 - snr * s2 / a ** 2) / math.log(1.0 - 1.0 / M)) + 1
+    sup, _ = _gated()
+    opened = None
+    for m in range(1, 400):
+        sup.observe(a, s2)
+        assert sup.energy == pytest.approx(a * a * (1 - (1 - 1 / M) ** m), rel=1e-12)
+        if sup.excited and opened is None:
+            opened = m
+    assert opened == m_star + run - 1
+    # one sample back at the noise floor closes it again
+    for _ in range(200):
+        sup.observe(0.0, s2)
+    assert not sup.excited and sup.excited_run == 0
+
+
+def test_excitation_gate_counts_decreases_only_while_excited():
+    sup, p = _gated()
+    s2 = 0.01
+    # at the noise floor (E = sigma^2): the indications of order 2 are no evidence
+    for _ in range(3 * p.order_persistence_down + 100):
+        sup.observe(math.sqrt(s2), s2)
+        sup.update(np.zeros(8))
+    assert sup.accepted == 8 and sup.changes == 0
+    # well excited: after 80 samples the run of indications counts, the decrease after
+    # order_persistence_down + 1 of them
+    k = 0
+    while sup.accepted == 8:
+        sup.observe(1.0, s2)
+        sup.update(np.zeros(8))
+        k += 1
+    assert sup.accepted == 2
+    m_star = math.floor(math.log(1.0 - 10 * s2) / math.log(1.0 - 1 / 32)) + 1
+    assert k == m_star + 80 - 1 + p.order_persistence_down
+    # the gate off (or the rule unsupervised, or the paper preset): at once
+    for kw in ({"order_excitation": False}, {"supervise_order": False}):
+        plain, _ = _gated(**kw)
+        for _ in range(p.order_persistence_down + 1):
+            plain.observe(0.0, s2)
+            plain.update(np.zeros(8))
+        assert plain.accepted == 2, kw
+    from controller.estimation import OrderSupervisor
+    from controller.parameters import PRESETS
+    assert not OrderSupervisor(PRESETS["paper"]).gate and OrderSupervisor(PRESETS["default"]).gate
+
+
+def test_first_move_in_a_direction_starts_its_order_at_n_init():
+    """The on-line rule: an order learnt on +X is not carried into the first -X move."""
+    from controller import ControllerParameters, SupervisoryAdaptiveController
+    from plant_models import PRESETS, PlantParameters
+    from scenarios.closed_loop import run_closed_loop
+    from scenarios.motion import MotionProgram
+
+    sup, p = _gated(order_excitation=False)
+    for _ in range(p.order_persistence_down + 1):
+        sup.update(np.zeros(8))
+    assert sup.accepted == 2
+    sup.new_direction()
+    assert (sup.accepted, sup.streak_count, sup.holdoff) == (p.n_init, 0, 0)
+    # in the controller, on the retracted arm (seed 1) the +X moves lower the order
+    prog = MotionProgram.standard()
+    c = SupervisoryAdaptiveController(ControllerParameters(order_persistence_down=60))
+    r = run_closed_loop(PlantParameters(arm_extension=PRESETS["retracted"], seed=1), c, prog,
+                        record=("order",))
+    k = prog.events["start(-X)"]
+    assert r["order"][:k].min() < 12 and r["order"][k] == 12
+
+
 # ------------------------------------------------------------------ on the plant
 #
 # The paper claims (Fig. 3) more vibration modes in the band at the extended
