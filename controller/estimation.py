@@ -32,6 +32,7 @@ from controller.identification import DDSIdentifier
 from controller.monitors import IdentifiabilityMonitor
 from controller.order import OrderSelector, covers, input_energy, loop_model
 from controller.parameters import ControllerParameters
+from controller.predictive import PredictiveLaw
 from controller.part import Part
 
 __all__ = ["DataHistory", "OrderSupervisor", "Identifiability", "Estimator"]
@@ -209,8 +210,9 @@ class OrderSupervisor(Part):
         self._ident = ident
 
     def new_direction(self) -> None:
-        """The first move in a travel direction: its order is learnt from its own data,
-        starting at ``n_init`` as at a cold start (inert while the order is held there)."""
+        """The first move in a travel direction (with the direction memory): its order is
+        learnt from its own data, starting at ``n_init`` as at a cold start (inert while
+        the order is held there)."""
         self.accepted = self._p.n_init
         self.streak_dir = 0
         self.streak_count = 0
@@ -317,8 +319,6 @@ class OrderSupervisor(Part):
 
     def _controller_on(self, ident: DDSIdentifier, order: int) -> tuple[tuple, Any] | None:
         """(observer form on u, law gain Kx) of the controller built on ARX(order), or None."""
-        from controller.predictive import PredictiveLaw
-
         p = self._p
         ss = loop_model(*ident.theta(order), p.increment_model)
         try:

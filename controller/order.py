@@ -54,6 +54,9 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from .identification import read_only
+# at the top, not in loop_model: the FMU's bundled package cannot import lazily
+# (fmu_src.fmi_base.import_bundled)
+from .predictive import arx_to_observer_ss
 from .validation import check_int, check_real, is_integer
 
 __all__ = ["OrderParameters", "OrderSelector", "loop_model", "cross_loop_poles", "covers",
@@ -394,8 +397,6 @@ def loop_model(a: Any, b: Any, increment: bool) -> tuple[NDArray[np.float64], ND
         :func:`controller.predictive.arx_to_observer_ss` of the model on ``u``
         (``n = k`` or ``k + 1``).
     """
-    from .predictive import arx_to_observer_ss
-
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     if increment:

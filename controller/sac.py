@@ -247,10 +247,12 @@ class SupervisoryAdaptiveController:
             if abrupt:
                 tr.enter()
             if reversal:
-                # the first move in this direction: no model shown here yet, and its
-                # order is learnt from its own data
+                # the first move in this direction: no model shown here yet, and (with the
+                # direction memory, which keeps an order rule per direction) its order is
+                # learnt from its own data
                 self.safety.new_direction()
-                self.order.new_direction()
+                if p.direction_memory:
+                    self.order.new_direction()
             model.renew(self.order.accepted, first, est.estimating, since == 0)
         if est.estimating and model.since_renewal == 0:
             self.safety.model_renewed()

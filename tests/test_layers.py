@@ -141,3 +141,27 @@ def test_build_defaults_to_the_controllers_default_capacity():
     specs = {s.model_identifier: s for s in build.fmu_specs()}
     ctl = specs["SupervisoryAdaptiveController"]
     assert sum(v.name.startswith("a[") for v in ctl.variables) == build.default_capacity()
+
+
+def test_no_function_level_imports_of_the_package_in_controller():
+    """The controller FMU bundles ``controller`` under a private alias
+    (``fmu_src.fmi_base.import_bundled``): an import of the package made inside a
+    function, at call time, finds no ``controller`` there (a host without the checkout
+    fails the step). Every such import is at module level."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1] / "controller"
+    late = []
+    for f in sorted(root.glob("*.py")):
+        tree = ast.parse(f.read_text())
+        for fn in ast.walk(tree):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.ImportFrom) and (
+                        node.level > 0 or (node.module or "").split(".")[0] == "controller"):
+                    late.append(f"{f.name}:{node.lineno}")
+                if isinstance(node, ast.Import) and any(
+                        a.name.split(".")[0] == "controller" for a in node.names):
+                    late.append(f"{f.name}:{node.lineno}")
+    assert late == []
