@@ -154,10 +154,10 @@ class OrderSupervisor(Part):
     last ``_EXCITED_RUN`` = 80 samples (most of the F-test's window of 120
     carries the vibration); any other indication of a decrease ends the run
     of them, as an indication of the order in use does.  Increases are not
-    gated (noise alone does not indicate one).  With an excitation of 20-40
+    gated (noise alone does not indicate one).  With a run of 1 or 20
     samples instead, the extended arm fell to order 4-5 at the onset of a
-    move and the long run's first minute had 2.8x the J of the held order
-    (``docs/algorithm.md``).
+    move, and one minute of the long run's motion had 2.8x or 1.06x the J of
+    the held order (``docs/algorithm.md``).
 
     Attributes
     ----------
@@ -221,7 +221,10 @@ class OrderSupervisor(Part):
 
     def observe(self, yc: float, noise_var: float) -> None:
         """One sample of the vibration ``y_c`` (V) and the residual variance ``sigma^2``
-        (V^2), for the excitation gate (every sample, estimating or not)."""
+        (V^2), for the excitation gate (every sample, estimating or not; nothing to do
+        without the gate)."""
+        if not self.gate:
+            return
         # E(t) = E(t-1) + (y_c^2 - E(t-1)) / M,  M = _EXCITED_MEMORY
         self.energy += (yc * yc - self.energy) / _EXCITED_MEMORY
         self.noise_var = max(float(noise_var), 0.0)
