@@ -41,6 +41,10 @@ in the others.
 Usage::
 
     python benchmarks/caution_disturbance.py --plants 0:30 [--workers 2] [--json out.json]
+
+The figures repeat bit for bit with the same ``--workers``: a LocalCluster's
+workers run single-threaded BLAS, ``--workers 1`` runs in this process with
+the default BLAS threads, and the two differ in the 8th digit.
 """
 from __future__ import annotations
 
@@ -69,27 +73,10 @@ def _frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, w: np.ndarray) -> np.ndarr
     return np.array([C @ np.linalg.solve(np.exp(1j * x) * np.eye(n) - A, B) for x in w])
 
 
-def _energy(plant: tuple, model: tuple, Kx: np.ndarray, g: np.ndarray) -> float:
-    """Output energy of the loop of :func:`controller.order.cross_loop_poles` after an
-    impulse through ``g`` at the plant's state (inf if the loop is unstable)."""
-    from scipy.linalg import solve_discrete_lyapunov
-
-    from controller.order import _cross_loop_matrix
-
-    Acl = _cross_loop_matrix(plant, model, Kx)
-    if not np.all(np.isfinite(Acl)) or np.abs(np.linalg.eigvals(Acl)).max() >= 1.0:
-        return np.inf
-    m = plant[0].shape[0]
-    c = np.zeros(Acl.shape[0])
-    c[:m] = plant[2]
-    bw = np.zeros(Acl.shape[0])
-    bw[:m] = g
-    return float(bw @ solve_discrete_lyapunov(Acl.T, np.outer(c, c)) @ bw)
-
-
 def _open_energy(plant: tuple, g: np.ndarray) -> float:
     from scipy.linalg import solve_discrete_lyapunov
 
+    # E = g^T W g,  W = A^T W A + C^T C
     A, _, C = plant
     if np.abs(np.linalg.eigvals(A)).max() >= 1.0:
         return np.inf
@@ -124,7 +111,7 @@ def plant_windows(index: int) -> list[dict[str, Any]]:
     import scipy.linalg
 
     from controller import ControllerParameters, SupervisoryAdaptiveController
-    from controller.order import loop_model
+    from controller.order import input_energy, loop_model
     from plant_models.family import draw_family_plant
     from scenarios import disturbance as D
     from scenarios.closed_loop import run_closed_loop
@@ -156,7 +143,7 @@ def plant_windows(index: int) -> list[dict[str, Any]]:
         model, Kx = (s["A"], s["B"]), s["Kx"]
         nom = loop_model(s["a"], s["b"], True)
         g_nom = nom[1]
-        r_model = _energy(nom, model, Kx, g_nom) / _open_energy(nom, g_nom)
+        r_model = input_energy(nom, model, Kx, g_nom) / _open_energy(nom, g_nom)
         # theta ~ N(theta_hat, sigma^2 S^-1), S = L L^T: theta = theta_hat + sigma L^-T z
         sigma = np.sqrt(max((1.0 - p.forgetting) * s["J"], 1e-300))
         L = np.linalg.cholesky(s["S"])
@@ -166,7 +153,7 @@ def plant_windows(index: int) -> list[dict[str, Any]]:
                 L, rng.standard_normal(len(s["theta"])), lower=True, trans="T")
             pl = loop_model(-th[0::2], th[1::2], True)
             e0 = _open_energy(pl, pl[1])
-            draws.append(_energy(pl, model, Kx, pl[1]) / e0 if np.isfinite(e0) else np.inf)
+            draws.append(input_energy(pl, model, Kx, pl[1]) / e0 if np.isfinite(e0) else np.inf)
         seg = slice(max(a - PREDICTIVE_SAMPLES, 2), a)
         pred = float(np.nanmean(e2[seg] ** 2) / np.var(yc[seg]))
         c = 1.0 if label.startswith("travel +X") else (0.0 if label.startswith("travel") else 0.5)
@@ -179,7 +166,7 @@ def plant_windows(index: int) -> list[dict[str, Any]]:
         g = np.zeros(d["N"])
         g[:n] = scipy.linalg.expm(aug * h)[:n, n]   # the floor input held over a sample
         true = (d["A"], d["B"], d["C"])
-        r_true = _energy(true, model, Kx, g) / _open_energy(true, g)
+        r_true = input_energy(true, model, Kx, g) / _open_energy(true, g)
         Gt = _frf(*true, w)
         Gm = _frf(*nom, w)
         i = int(np.argmax(np.abs(Gt)))

@@ -62,8 +62,6 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "online": {"order_persistence_down": 30, "order_robust": True},
     # the on-line rule with the excitation gate (order_excitation, on by default)
     "online60": {"order_persistence_down": 60, "order_robust": True},
-    "online60_nogate": {"order_persistence_down": 60, "order_robust": True,
-                        "order_excitation": False},
 }
 
 

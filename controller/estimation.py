@@ -174,14 +174,13 @@ class OrderSupervisor(Part):
         Samples left in which indications are not counted (after a veto).
     energy : float
         EW energy of ``y_c`` (V^2, memory ``_EXCITED_MEMORY``).
-    noise_var : float
-        The residual variance ``sigma^2`` last observed (V^2; 0: not known yet).
     excited_run : int
-        Consecutive samples with ``energy > _EXCITED_SNR noise_var``.
+        Consecutive samples with ``energy > _EXCITED_SNR sigma^2`` (or ``sigma^2``
+        not known yet).
     """
 
     FIELDS = ("accepted", "streak_dir", "streak_count", "streak_target", "changes", "vetoes",
-              "holdoff", "energy", "noise_var", "excited_run")
+              "holdoff", "energy", "excited_run")
     BLOCKS = ("selector",)
 
     def __init__(self, p: ControllerParameters) -> None:
@@ -201,7 +200,6 @@ class OrderSupervisor(Part):
         self.vetoes = 0
         self.holdoff = 0
         self.energy = 0.0
-        self.noise_var = 0.0
         self.excited_run = 0
         self._ident: Callable[[], DDSIdentifier] | None = None
 
@@ -227,11 +225,8 @@ class OrderSupervisor(Part):
             return
         # E(t) = E(t-1) + (y_c^2 - E(t-1)) / M,  M = _EXCITED_MEMORY
         self.energy += (yc * yc - self.energy) / _EXCITED_MEMORY
-        self.noise_var = max(float(noise_var), 0.0)
-        self.excited_run = self.excited_run + 1 if self._above_noise() else 0
-
-    def _above_noise(self) -> bool:
-        return self.noise_var == 0.0 or self.energy > _EXCITED_SNR * self.noise_var
+        above = noise_var <= 0.0 or self.energy > _EXCITED_SNR * noise_var
+        self.excited_run = self.excited_run + 1 if above else 0
 
     @property
     def excited(self) -> bool:

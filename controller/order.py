@@ -472,13 +472,22 @@ def covers(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any, margin:
     return bool(np.all(np.isfinite(poles)) and np.abs(poles).max() < margin)
 
 
-def input_energy(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any) -> float:
+def input_energy(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any,
+                 entry: Any = None) -> float:
     """Energy ``sum_t y(t)^2`` of the loop of :func:`cross_loop_poles` after a unit impulse
     at the plant's input (a disturbance the controller sees only through y; V^2 per V^2).
 
     ``E = b_w^T W_o b_w`` with the observability Gramian
     ``W_o = A_cl^T W_o A_cl + c^T c`` (``scipy.linalg.solve_discrete_lyapunov``),
-    ``b_w = [Bp; 0]``, ``c = [Cp, 0]``; ``inf`` if the loop is not stable.
+    ``b_w = [g; 0]``, ``c = [Cp, 0]``; ``inf`` if the loop is not stable.
+
+    Parameters
+    ----------
+    plant, model, Kx
+        As :func:`cross_loop_poles`.
+    entry : array_like, shape (np,), optional
+        Where the impulse enters the plant's state, ``g`` (default ``Bp``: at its
+        input; another vector for another disturbance input).
 
     Returns
     -------
@@ -494,6 +503,6 @@ def input_energy(plant: tuple[Any, Any, Any], model: tuple[Any, Any], Kx: Any) -
     c = np.zeros(Acl.shape[0])
     c[:m] = Cp
     bw = np.zeros(Acl.shape[0])
-    bw[:m] = Bp
+    bw[:m] = Bp if entry is None else np.asarray(entry, dtype=float)
     W = solve_discrete_lyapunov(Acl.T, np.outer(c, c))
     return float(bw @ W @ bw)

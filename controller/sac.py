@@ -99,7 +99,7 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 5: the safety part keeps 9 block energies (the creep test) and its hold flag
 # 6: the order rule's robust boundary (OrderSupervisor: changes, vetoes, holdoff)
 # 7: the safety part counts the samples left without authority after a creep at zero authority (disturbed)
-# 8: the order rule's excitation gate (OrderSupervisor: energy, noise_var, excited_run)
+# 8: the order rule's excitation gate (OrderSupervisor: energy, excited_run)
 _STATE_VERSION = "SupervisoryAdaptiveController-state-8"
 
 

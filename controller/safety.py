@@ -294,8 +294,8 @@ class SafetySupervisor(Part):
             self.block = 0
         self.limit_count = self.limit_count + 1 if at_limit else 0
         hurt = False
-        # the tests' noise floor b = c D sigma^2 (V^2 per block)
-        floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300
+        # the tests' noise floor b = c D sigma^2 (V^2 per block), needed at block ends
+        floor = _FLOOR * _LAG * max(noise_var, 0.0) + 1e-300 if done else 0.0
         if done and self.alpha > 0.0 and self.limit_count < s.limit_run:
             # the growth tests, at the end of a block (the limit test trips below)
             self.hold = False

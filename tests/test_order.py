@@ -241,12 +241,13 @@ def _supervisor(models, **kw):
     return sup, p
 
 
-def _sim_energy(plant, model, Kx, T=4000):
+def _sim_energy(plant, model, Kx, T=4000, entry=None):
     """Second implementation: simulate the controller on ``model`` (dead-beat filter, law,
-    time update) against ``plant`` after a unit input impulse; sum of y^2 (inf if growing)."""
+    time update) against ``plant`` after a unit input impulse (or an impulse entering the
+    plant's state through ``entry``); sum of y^2 (inf if growing)."""
     Ap, Bp, Cp = plant
     A, B = model
-    xp = Bp.copy()              # the impulse at the plant input, u(0) = 1
+    xp = (Bp if entry is None else entry).copy()   # the impulse: u(0) = 1, or x(0) = g
     x = np.zeros(A.shape[0])    # x(t|t-1)
     E = 0.0
     for _ in range(T):
@@ -294,6 +295,10 @@ def test_input_energy_against_simulation():
         law = PredictiveLaw(*model, 20, 3.0, 5, True)
         e = input_energy(plant, model[:2], law.Kx)
         assert e == pytest.approx(_sim_energy(plant, model[:2], law.Kx), rel=1e-8)
+        # an impulse entering elsewhere (another disturbance input)
+        g = rng.standard_normal(plant[0].shape[0])
+        e = input_energy(plant, model[:2], law.Kx, entry=g)
+        assert e == pytest.approx(_sim_energy(plant, model[:2], law.Kx, entry=g), rel=1e-8)
 
 
 @pytest.mark.parametrize("seed", range(6))
