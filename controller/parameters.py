@@ -276,6 +276,13 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("stability_check", bool, True, None, None, "",
        "check the closed-loop poles of model + law each time the law is rebuilt; a failure "
        "gives u_c = 0 and mode 0 until a model passes (only with supervise_transient)"),
+    _S("rest_control", bool, False, None, None, "",
+       "while the command is constant, control the vibration a disturbance drives with a "
+       "second model (AR fit of the constant-command data, input gains from the estimation "
+       "windows; controller/rest.py), where that model predicts a gain"),
+    _S("rest_gate", float, 0.8, 0.0, 1.0, "",
+       "the rest control is used only if its model predicts a vibration power below this "
+       "fraction of that without it", min_inclusive=False),
 )
 
 SPEC_BY_NAME: dict[str, ParameterSpec] = {s.name: s for s in PARAMETER_SPECS}
@@ -358,6 +365,8 @@ class ControllerParameters:
     safety_qualify_ratio: float = _default("safety_qualify_ratio")
     stuck_samples: int = _default("stuck_samples")
     stability_check: bool = _default("stability_check")
+    rest_control: bool = _default("rest_control")
+    rest_gate: float = _default("rest_gate")
 
     def __post_init__(self) -> None:
         for spec in PARAMETER_SPECS:
@@ -491,6 +500,7 @@ _PAPER_VALUES: dict[str, Any] = dict(
     transient_max_samples=100,
     # the safety supervisor is this project's addition, not the paper's
     safety=False,
+    rest_control=False,
 )
 
 #: Named parameter sets.

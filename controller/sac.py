@@ -24,7 +24,10 @@ the order of the paper's steps:
    Kalman covariance reset on an abrupt change (section 3.2).
 5. The Kalman filter of the model in use: ``x(t|t)``.
 6. The predictive law (eq. 10, or GPC): ``u = sat(u_s + alpha u_law)``,
-   ``alpha`` the authority of :class:`~controller.safety.SafetySupervisor`.
+   ``alpha`` the authority of :class:`~controller.safety.SafetySupervisor`;
+   with ``rest_control``, :class:`~controller.rest.RestControl`'s own
+   correction replaces it while the command is constant and its model
+   predicts a gain.
 7. :class:`~controller.safety.SafetySupervisor`: does the correction hurt
    (a trip re-identifies and enters the transient mode)?
    :class:`~controller.supervision.TransientSupervisor`: divergence, the
@@ -78,6 +81,7 @@ from controller.model import ModelInUse
 from controller.parameters import ControllerParameters
 from controller.part import Part
 from controller.predictive import KalmanFilter
+from controller.rest import RestControl
 from controller.safety import SafetySettings, SafetySupervisor
 from controller.validation import check_int, check_sample
 from controller.supervision import (ChangeDetection, DirectionMemory, MeanStepDetector,
@@ -100,7 +104,8 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 6: the order rule's robust boundary (OrderSupervisor: changes, vetoes, holdoff)
 # 7: the safety part counts the samples left without authority after a creep at zero authority (disturbed)
 # 8: the order rule's excitation gate (OrderSupervisor: energy, excited_run)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-8"
+# 9: the rest control (RestControl, with rest_control only)
+_STATE_VERSION = "SupervisoryAdaptiveController-state-9"
 
 
 class SupervisoryAdaptiveController:
@@ -153,6 +158,10 @@ class SupervisoryAdaptiveController:
             enabled=p.safety, growth=p.safety_growth, limit_run=p.safety_limit_run,
             fall_samples=p.safety_fall_samples, rise_samples=p.safety_rise_samples,
             qualify_ratio=p.safety_qualify_ratio)))
+        if p.rest_control:
+            self.rest = add("rest", RestControl(p))
+        else:
+            self.rest = None
 
     def _add(self, name: str, part: Part) -> Any:
         self.parts[name] = part
@@ -278,7 +287,14 @@ class SupervisoryAdaptiveController:
                 and (tr.mode == 1 or not p.supervise_transient)):
             u_law = law.control(kf.x, u_s)
             u_c = tr.limit(safety.alpha * u_law)
-        u = min(max(u_s + u_c, p.u_min), p.u_max)
+        rest, u_rest = self.rest, None
+        if rest is not None:
+            # constant command: the rest law, where its model predicts a gain, replaces it
+            u_rest = rest.control(yc, since, event, u_s, stuck)
+        u = min(max(u_s + (u_c if u_rest is None else u_rest), p.u_min), p.u_max)
+        # the safety supervisor judges the model in use's own correction
+        at_limit = abs((u if u_rest is None else min(max(u_s + u_c, p.u_min), p.u_max))
+                       - u_s) >= p.correction_limit
         u_c = u - u_s
 
         # 7. two-step prediction yhat(t+2|t) with u(t+1) = u(t); divergence and the
@@ -288,7 +304,7 @@ class SupervisoryAdaptiveController:
         if p.safety:
             # does the correction hurt? (the authority of the next sample; a trip
             # re-identifies and runs the transient mode)
-            safety.update(yc, yc - tr.pred[0], u_law, u_s, abs(u_c) >= p.correction_limit,
+            safety.update(yc, yc - tr.pred[0], u_law, u_s, at_limit,
                           tr.mode == 1 and model.ok, change.res_var)
             if safety.hurt:
                 tr.enter()
@@ -297,8 +313,11 @@ class SupervisoryAdaptiveController:
         # 8. estimation with the applied input (du with increment_model), order rule
         self.order.observe(yc, change.res_var)
         w = u - hist.u_prev if p.increment_model else u
-        if est.update(yc, w, in_window and not stuck):
+        fed = est.update(yc, w, in_window and not stuck)
+        if fed:
             self.order.update(est.ident.loss_increments)
+        if rest is not None:
+            rest.after(u, u_c, fed, stuck)
         hist.push_input(u, w)
         kf.predict(u)
 
