@@ -90,6 +90,8 @@ REST_MOVES = 2
 REST_NB = 32
 #: Forgetting of the AR moments of the constant-command data (memory 2000 samples, 5 s at 400 Hz).
 REST_FORGETTING = 0.9995
+#: Forgetting of the input-gain moments, per excited sample (memory 500 of them: seven ramps).
+REST_B_FORGETTING = 0.998
 #: Samples of AR data (equivalent, after forgetting) before a model is built.
 _MIN_AR = 400.0
 #: The guard: power under the correction over this memory (samples) ...
@@ -162,8 +164,11 @@ class RestControl(Part):
 
     Attributes
     ----------
-    y, u, w : list of float, lengths ``N + 2``, ``N + 1``, ``N + 1``
-        The last ``y_c``, applied ``u`` and ``du`` (V), newest last.
+    yr, ur, wr : ndarray, shapes (2 (N + 2),), (2 (N + 1),), (2 (N + 1),)
+        Ring buffers of ``y_c``, applied ``u`` and ``du`` (V), each value
+        written twice; ``pos_y``, ``pos_u`` their next positions.  The
+        properties :attr:`y`, :attr:`u`, :attr:`w` are the last values,
+        oldest first.
     zb, vb : ndarray, shapes (REST_BATCH, n + 1), (REST_BATCH, N)
         The samples not yet in the moments: ``z = [y(t), ..., y(t-n)]`` and
         ``v = [du(t-1), ..., du(t-N)]``; ``kind`` 1 excited (``v != 0``: a
@@ -204,7 +209,7 @@ class RestControl(Part):
         Samples with the correction on; consecutive samples at the limit.
     """
 
-    FIELDS = ("y", "u", "w", "zb", "vb", "kind", "pending", "R_ar", "R_zz", "R_zv", "R_vv",
+    FIELDS = ("yr", "ur", "wr", "pos_y", "pos_u", "zb", "vb", "kind", "pending", "R_ar", "R_zz", "R_zv", "R_vv",
               "count", "count_b", "a", "b", "ratio", "spread", "impulse", "s2", "c", "pause", "moves", "active", "alpha",
               "lockout", "failed", "p_act", "active_samples", "limit_run")
 
@@ -212,9 +217,13 @@ class RestControl(Part):
         self._p = p
         n, N = p.n_max, REST_NB
         self.n, self.N = n, N
-        self.y = [0.0] * (N + 2)
-        self.u = [0.0] * (N + 1)
-        self.w = [0.0] * (N + 1)
+        # ring buffers written twice (at i and i + L): the last L values are always the
+        # contiguous view [pos, pos + L), oldest first
+        self.yr = np.zeros(2 * (N + 2))
+        self.ur = np.zeros(2 * (N + 1))
+        self.wr = np.zeros(2 * (N + 1))
+        self.pos_y = 0
+        self.pos_u = 0
         self.zb = np.zeros((REST_BATCH, n + 1))
         self.vb = np.zeros((REST_BATCH, N))
         self.kind = np.zeros(REST_BATCH, dtype=np.int64)
@@ -244,11 +253,26 @@ class RestControl(Part):
         self._law: tuple[np.ndarray, np.ndarray, float] | None = None
 
     # -------------------------------------------------------------- data
+    @property
+    def y(self) -> NDArray[np.float64]:
+        """The last ``N + 2`` values of ``y_c`` (V), oldest first (a view)."""
+        return self.yr[self.pos_y:self.pos_y + self.N + 2]
+
+    @property
+    def u(self) -> NDArray[np.float64]:
+        """The last ``N + 1`` applied ``u`` (V), oldest first (a view)."""
+        return self.ur[self.pos_u:self.pos_u + self.N + 1]
+
+    @property
+    def w(self) -> NDArray[np.float64]:
+        """The last ``N + 1`` increments ``du`` (V), oldest first (a view)."""
+        return self.wr[self.pos_u:self.pos_u + self.N + 1]
+
     def _take(self) -> None:
         """This sample's row of the fits (``y_c(t)`` in ``y``, ``du(t)`` not yet in ``w``)."""
         w = self.w
         v = w[-1:-self.N - 1:-1]                      # du(t-1), ..., du(t-N)
-        if any(v):
+        if v.any():
             kind = 1
         elif w[0] == 0.0:
             kind = 2
@@ -271,7 +295,7 @@ class RestControl(Part):
         ex = kind == 1
         k = int(ex.sum())
         if k:
-            lam = self._p.forgetting
+            lam = REST_B_FORGETTING
             # R = lam^k R + sum_i lam^(k-1-i) z_i z_i^T (and z v^T, v v^T)
             wt = lam ** np.arange(k - 1, -1, -1.0)
             Z, V = self.zb[:m][ex], self.vb[:m][ex]
@@ -421,8 +445,10 @@ class RestControl(Part):
             ``u_c`` (V), within ``correction_limit``, while the authority is above 0.
         """
         p = self._p
-        self.y.append(yc)
-        del self.y[0]
+        L = self.N + 2
+        i = self.pos_y
+        self.yr[i] = self.yr[i + L] = yc
+        self.pos_y = (i + 1) % L
         if self.lockout:
             self.lockout -= 1
         if stuck or not p.enable_control:
@@ -502,10 +528,11 @@ class RestControl(Part):
         if not stuck:
             self._take()
         # du(t) = u(t) - u(t-1)
-        self.w.append(u - self.u[-1])
-        del self.w[0]
-        self.u.append(u)
-        del self.u[0]
+        L = self.N + 1
+        i = self.pos_u
+        self.wr[i] = self.wr[i + L] = u - self.ur[i + L - 1]
+        self.ur[i] = self.ur[i + L] = u
+        self.pos_u = (i + 1) % L
 
     def _stop(self, at_once: bool = False) -> None:
         self.active = False

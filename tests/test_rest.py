@@ -8,7 +8,7 @@ import scipy.signal
 
 from controller import ControllerParameters, SupervisoryAdaptiveController
 from controller.predictive import KalmanFilter, PredictiveLaw, arx_to_observer_ss
-from controller.rest import REST_FORGETTING, REST_NB, RestControl, predicted_ratio
+from controller.rest import REST_B_FORGETTING, REST_FORGETTING, REST_NB, RestControl, predicted_ratio
 
 N_AR = 6
 
@@ -76,7 +76,7 @@ def test_fits_equal_weighted_batch_least_squares():
     a_ref = -sol[:n]
     np.testing.assert_allclose(rest.a, a_ref, rtol=1e-7, atol=1e-9)
     # B given that A: A(q) y(t) = sum b_j du(t-1-j), weights lambda^age
-    lam = ControllerParameters().forgetting
+    lam = REST_B_FORGETTING
     lhs = np.array([y[t] + a_ref @ y[t - n:t][::-1] for t in ex_rows])
     V = np.array([du[t - N:t][::-1] for t in ex_rows])
     sw = np.sqrt(lam ** np.arange(len(ex_rows) - 1, -1, -1.0))
@@ -198,6 +198,11 @@ def test_state_round_trip_with_rest_control_is_bit_exact():
         return outs, y, u_prev
 
     sac = SupervisoryAdaptiveController(ControllerParameters(rest_control=True))
+    # the fresh state (no model yet: ratio, spread, impulse are inf) passes the codec too
+    fresh = codec.decode_state(codec.encode_state(sac.get_state(), "SupervisoryAdaptiveController",
+                                                  "0" * 16), "SupervisoryAdaptiveController", "0" * 16)
+    assert fresh["parts"]["rest"]["ratio"] == math.inf
+    SupervisoryAdaptiveController().set_state(fresh)
     plant = CMMPlant(pp)
     k_mid = int(prog.events["stop(+X)"]) + 900
     _, y, u_prev = drive(sac, plant, 0, k_mid, plant.outputs().y, 0.0)
