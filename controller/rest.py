@@ -17,13 +17,13 @@ model taken from the data at rest:
     constant: at rest or at constant speed), with a constant term and
     forgetting ``REST_FORGETTING``: ``y(t) = -sum a_i y(t-i) + c + e(t)``.
     ``A`` whitens the disturbed output, and a lightly damped mode's peak
-    dominates the fit: its frequency comes out within a fraction of a
-    percent on the family plants.
+    dominates the fit (on 6 of 7 family plants traced its peak was within
+    0.25 Hz of the first mode; on one 0.75-2.6 Hz above it).
 ``B(q)`` with ``A`` fixed
     Least squares of ``A(q) y(t)`` on ``du(t-1..t-N)`` (``N = REST_NB`` = 32
     taps: ``B`` also carries the plant's poles that ``A`` does not hold)
     over every excited sample (a move, or a correction in closed loop),
-    forgetting ``forgetting``.  With ``A`` the whitening filter of the
+    forgetting ``REST_B_FORGETTING``.  With ``A`` the whitening filter of the
     disturbance the regression's residual is white, so the fit has no
     equation-error bias, in open loop or in closed loop; the correction's
     own data, at the mode, sharpen it.
@@ -90,7 +90,9 @@ REST_MOVES = 2
 REST_NB = 32
 #: Forgetting of the AR moments of the constant-command data (memory 2000 samples, 5 s at 400 Hz).
 REST_FORGETTING = 0.9995
-#: Forgetting of the input-gain moments, per excited sample (memory 500 of them: seven ramps).
+#: Forgetting of the input-gain moments, per excited sample (memory 500 of them; 0.9995, a
+#: memory of 2000, had the correction act on more windows but raised the windows above the
+#: bound on the 200 disturbance plants from 61 to 73, worst 5.03x).
 REST_B_FORGETTING = 0.998
 #: Samples of AR data (equivalent, after forgetting) before a model is built.
 _MIN_AR = 400.0
@@ -181,7 +183,7 @@ class RestControl(Part):
         ``REST_FORGETTING``).
     R_zz, R_zv, R_vv : ndarray, shapes (n + 1, n + 1), (n + 1, N), (N, N)
         Moments of ``z`` and ``v`` over the excited samples (forgetting
-        ``forgetting``).
+        ``REST_B_FORGETTING``).
     count, count_b : float
         Equivalent numbers of samples in ``R_ar`` and in the ``v`` moments.
     a : ndarray, shape (n,)
