@@ -44,6 +44,8 @@ that it helps and the input gain at the mode is known:
   ``REST_AUTHORITY``, must be below ``rest_gate``;
 * the relative standard error of ``B(e^{jw})`` at the mode (the AR
   model's least damped pole) must be below ``REST_SPREAD``;
+* the model's response to an impulse at its input (a knock), loop over
+  open, must not gain energy (below ``REST_IMPULSE``);
 * the first use waits for ``REST_MOVES`` move events (two ramps of data).
 
 The correction fades in over ``safety_rise_samples`` and out over
@@ -52,7 +54,9 @@ and its safety supervisor take over).  Guards: a run of
 ``safety_limit_run`` samples at ``correction_limit``, or a vibration power
 under the correction (``REST_GUARD_MEMORY`` samples) above ``REST_GUARD``
 times the open-loop power of the AR data, withdraws it for
-``REST_LOCKOUT`` samples and until the next move's estimation data.
+``REST_LOCKOUT`` samples and until the next move's estimation data.  A
+one-step prediction error of the model above ``REST_BURST`` sigma (a probe
+touch) takes the authority to 0 at once for ``REST_PAUSE`` samples.
 
 What it does and where it fails, through the FMUs on the 200 family plants
 of ``campaigns/disturbance.toml``: ``docs/defaults.md``.
