@@ -106,6 +106,40 @@ class _Snapshots:
         return o
 
 
+def floor_plant(pp: Any, label: str, h: float) -> tuple[tuple, np.ndarray]:
+    """The plant's own discrete linear model at a window's drive coupling, and where the floor
+    input (held over a sample) enters its state.
+
+    Parameters
+    ----------
+    pp : PlantParameters
+    label : str
+        The window's label (:func:`scenarios.disturbance.windows`): travel +X, travel -X or rest.
+    h : float
+        Sample period (s).
+
+    Returns
+    -------
+    (A, B, C), g
+        :func:`scenarios.lqg.oracle_gains`' model (computation delay included), shapes
+        (N, N), (N,), (N,); ``g`` shape (N,).
+    """
+    import scipy.linalg
+
+    from scenarios.lqg import OracleDesign, coupling_model, oracle_gains
+
+    c = 1.0 if label.startswith("travel +X") else (0.0 if label.startswith("travel") else 0.5)
+    d = oracle_gains(pp, OracleDesign(), pp.arm_extension, c)
+    sys_c, Bd = coupling_model(pp, pp.arm_extension, c)
+    n = sys_c.nstates
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = np.asarray(sys_c.A)
+    aug[:n, n] = Bd[:, 0]
+    g = np.zeros(d["N"])
+    g[:n] = scipy.linalg.expm(aug * h)[:n, n]   # the floor input held over a sample
+    return (d["A"], d["B"], d["C"]), g
+
+
 def plant_windows(index: int) -> list[dict[str, Any]]:
     """The windows of one family plant: realised ratio and the four predictions."""
     import scipy.linalg
@@ -115,8 +149,6 @@ def plant_windows(index: int) -> list[dict[str, Any]]:
     from plant_models.family import draw_family_plant
     from scenarios import disturbance as D
     from scenarios.closed_loop import run_closed_loop
-    from scenarios.lqg import OracleDesign, coupling_model, oracle_gains
-
     p = ControllerParameters(safety=False)
     pp = dataclasses.replace(draw_family_plant(index).plant_parameters(seed=index), seed=index)
     prog = D.program()
@@ -156,16 +188,7 @@ def plant_windows(index: int) -> list[dict[str, Any]]:
             draws.append(input_energy(pl, model, Kx, pl[1]) / e0 if np.isfinite(e0) else np.inf)
         seg = slice(max(a - PREDICTIVE_SAMPLES, 2), a)
         pred = float(np.nanmean(e2[seg] ** 2) / np.var(yc[seg]))
-        c = 1.0 if label.startswith("travel +X") else (0.0 if label.startswith("travel") else 0.5)
-        d = oracle_gains(pp, OracleDesign(), pp.arm_extension, c)
-        sys_c, Bd = coupling_model(pp, pp.arm_extension, c)
-        n = sys_c.nstates
-        aug = np.zeros((n + 1, n + 1))
-        aug[:n, :n] = np.asarray(sys_c.A)
-        aug[:n, n] = Bd[:, 0]
-        g = np.zeros(d["N"])
-        g[:n] = scipy.linalg.expm(aug * h)[:n, n]   # the floor input held over a sample
-        true = (d["A"], d["B"], d["C"])
+        true, g = floor_plant(pp, label, h)
         r_true = input_energy(true, model, Kx, g) / _open_energy(true, g)
         Gt = _frf(*true, w)
         Gm = _frf(*nom, w)
