@@ -278,8 +278,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
        "gives u_c = 0 and mode 0 until a model passes (only with supervise_transient)"),
     _S("rest_control", bool, False, None, None, "",
        "while the command is constant, control the vibration a disturbance drives with a "
-       "second model (AR fit of the constant-command data, input gains from the estimation "
-       "windows; controller/rest.py), where that model predicts a gain"),
+       "second model (AR fit of the constant-command data, input gains with that AR fixed "
+       "over the moves and the correction's own data; controller/rest.py), where that model "
+       "predicts a gain"),
     _S("rest_gate", float, 0.8, 0.0, 1.0, "",
        "the rest control is used only if its model predicts a vibration power below this "
        "fraction of that without it", min_inclusive=False),

@@ -287,14 +287,15 @@ class SupervisoryAdaptiveController:
                 and (tr.mode == 1 or not p.supervise_transient)):
             u_law = law.control(kf.x, u_s)
             u_c = tr.limit(safety.alpha * u_law)
-        rest, u_rest = self.rest, None
+        u = min(max(u_s + u_c, p.u_min), p.u_max)
+        # the safety supervisor judges the model in use's own correction
+        at_limit = abs(u - u_s) >= p.correction_limit
+        rest = self.rest
         if rest is not None:
             # constant command: the rest law, where its model predicts a gain, replaces it
             u_rest = rest.control(yc, since, event, u_s, stuck)
-        u = min(max(u_s + (u_c if u_rest is None else u_rest), p.u_min), p.u_max)
-        # the safety supervisor judges the model in use's own correction
-        at_limit = abs((u if u_rest is None else min(max(u_s + u_c, p.u_min), p.u_max))
-                       - u_s) >= p.correction_limit
+            if u_rest is not None:
+                u = min(max(u_s + u_rest, p.u_min), p.u_max)
         u_c = u - u_s
 
         # 7. two-step prediction yhat(t+2|t) with u(t+1) = u(t); divergence and the
