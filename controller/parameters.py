@@ -270,6 +270,9 @@ PARAMETER_SPECS: tuple[ParameterSpec, ...] = (
     _S("safety_qualify_ratio", float, 0.25, 0.0, None, "",
        "a model takes authority back when its 2-step prediction error energy is below "
        "this fraction of the energy of y_c", min_inclusive=False),
+    _S("safety_confirm_events", int, 2, 0, 1000, "",
+       "move events since the cold start the estimation must have seen before a model may "
+       "take authority (0 or 1: the first move's model)"),
     _S("stuck_samples", int, 5, 0, 1000000, "sample",
        "stuck-measurement monitor: y(t) == y(t-1) exactly for this many consecutive samples "
        "freezes estimation and the mean and gives u = u_s until y moves (0 = off)"),
@@ -364,6 +367,7 @@ class ControllerParameters:
     safety_fall_samples: int = _default("safety_fall_samples")
     safety_rise_samples: int = _default("safety_rise_samples")
     safety_qualify_ratio: float = _default("safety_qualify_ratio")
+    safety_confirm_events: int = _default("safety_confirm_events")
     stuck_samples: int = _default("stuck_samples")
     stability_check: bool = _default("stability_check")
     rest_control: bool = _default("rest_control")

@@ -105,7 +105,8 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 7: the safety part counts the samples left without authority after a creep at zero authority (disturbed)
 # 8: the order rule's excitation gate (OrderSupervisor: energy, excited_run)
 # 9: the rest control (RestControl, with rest_control only)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-9"
+# 10: the safety part counts the move events since the cold start (events_seen)
+_STATE_VERSION = "SupervisoryAdaptiveController-state-10"
 
 
 class SupervisoryAdaptiveController:
@@ -157,7 +158,7 @@ class SupervisoryAdaptiveController:
         self.safety = add("safety", SafetySupervisor(SafetySettings(
             enabled=p.safety, growth=p.safety_growth, limit_run=p.safety_limit_run,
             fall_samples=p.safety_fall_samples, rise_samples=p.safety_rise_samples,
-            qualify_ratio=p.safety_qualify_ratio)))
+            qualify_ratio=p.safety_qualify_ratio, confirm_events=p.safety_confirm_events)))
         if p.rest_control:
             self.rest = add("rest", RestControl(p))
         else:
@@ -263,6 +264,8 @@ class SupervisoryAdaptiveController:
                 if p.direction_memory:
                     self.order.new_direction()
             model.renew(self.order.accepted, first, est.estimating, since == 0)
+        if event:
+            self.safety.move_event()
         if est.estimating and model.since_renewal == 0:
             self.safety.model_renewed()
         kf = model.kf

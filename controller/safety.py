@@ -83,7 +83,14 @@ recent data: the EW energy (memory 32) of its two-step prediction error
 anything).  Out of the adaptive mode (a transient) the authority falls to 0
 too, so that after every transient it is earned again from 0.  The
 supervisor starts tripped (cold start): no correction from
-a model that has not shown its predictive ability yet; and authority is
+a model that has not shown its predictive ability yet, and none before the
+``confirm_events``-th move event since the cold start (2 in the defaults:
+the first move's model, estimated on one ramp under whatever disturbance
+the machine stands in, predicts the vibration's own dynamics well but says
+little of the input's gain at the mode, and the prediction test cannot tell;
+on the 200 tuning plants under floor vibration its correction during the
+first move was above 1.1x the feed-forward's power in 29 of 600 windows,
+docs/defaults.md); and authority is
 earned per travel direction: on a reversal into a direction without a model
 that was in control there (the first -X move, say), the supervisor is back
 in its cold-start state (:meth:`SafetySupervisor.new_direction`), so no
@@ -143,6 +150,10 @@ class SafetySettings:
     qualify_ratio : float
         Largest 2-step prediction-error energy, relative to the energy of
         ``y_c``, of a model allowed to take authority back.
+    confirm_events : int
+        Move events since the cold start before a model may qualify (0 or 1:
+        the first move's model, the controller has no model before a move; 2:
+        a model whose estimation has seen two moves).
     """
 
     enabled: bool = True
@@ -151,6 +162,7 @@ class SafetySettings:
     fall_samples: int = 4
     rise_samples: int = 100
     qualify_ratio: float = 0.25
+    confirm_events: int = 0
 
     def __post_init__(self) -> None:
         if not self.growth > 1.0:
@@ -159,6 +171,9 @@ class SafetySettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"safety {name} must be an integer >= 1, got {v!r}")
+        v = self.confirm_events
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"safety confirm_events must be an integer >= 0, got {v!r}")
         if not 0.0 < self.qualify_ratio:
             raise ValueError(f"safety qualify_ratio must be > 0, got {self.qualify_ratio!r}")
 
@@ -189,7 +204,7 @@ class SafetySupervisor(Part):
 
     FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
               "passive", "limit_count", "us_prev", "hurt", "ceiling", "since_trip", "_ey_lag",
-              "hold", "disturbed")
+              "hold", "disturbed", "events_seen")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -211,6 +226,7 @@ class SafetySupervisor(Part):
         self.since_trip = 10 ** 9
         self.hold = False         # the energy grows in a passive phase: no rise
         self.disturbed = 0        # samples left without authority: a disturbance was seen
+        self.events_seen = 0      # move events since the cold start
 
     def model_renewed(self) -> None:
         """Tell the supervisor that a newly estimated model is in use."""
@@ -227,6 +243,10 @@ class SafetySupervisor(Part):
         if self.s.enabled:
             self.tripped = True
             self.renewed = False
+
+    def move_event(self) -> None:
+        """A move starts or stops (counted towards ``confirm_events``)."""
+        self.events_seen += 1
 
     def _creep(self, floor: float) -> tuple[float, float]:
         """The creep statistic of the newest blocks: ``(G_L, max_j P_j / (P_{j+1} + 2b))``.
@@ -338,7 +358,8 @@ class SafetySupervisor(Part):
             self.trips += 1
             self.since_trip = 0
         if self.tripped:
-            if (self.renewed and adaptive and self.qy > _QUALIFY_FLOOR * max(noise_var, 0.0)
+            if (self.renewed and adaptive and self.events_seen >= s.confirm_events
+                    and self.qy > _QUALIFY_FLOOR * max(noise_var, 0.0)
                     and self.qe < s.qualify_ratio * self.qy):
                 self.tripped = False
         if self.tripped or not adaptive:

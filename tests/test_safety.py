@@ -174,6 +174,86 @@ def test_new_direction_drops_the_authority_without_a_trip():
     assert s.alpha > 0.0
 
 
+def test_a_model_waits_for_confirm_events_then_qualifies():
+    # confirm_events = 2: the model of the first move does not take authority, however
+    # well it predicts; from the second move event on it does; a new direction later
+    # does not restart the count (its model is earned as before)
+    s = SafetySupervisor(SafetySettings(rise_samples=50, confirm_events=2))
+    s.model_renewed()
+    s.move_event()
+
+    def drive(n):
+        for t in range(n):
+            y = 0.1 * math.sin(W * t)
+            s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    drive(300)
+    assert s.alpha == 0.0 and s.tripped
+    s.move_event()
+    drive(100)
+    assert s.alpha == 1.0 and not s.tripped
+    s.new_direction()
+    s.move_event()
+    drive(10)
+    assert s.alpha == 0.0 and s.tripped
+    s.model_renewed()
+    drive(100)
+    assert s.alpha == 1.0
+    # the default (0) is the former rule: a model qualifies without any event counted
+    d = SafetySupervisor(SafetySettings(rise_samples=50))
+    d.model_renewed()
+    for t in range(100):
+        y = 0.1 * math.sin(W * t)
+        d.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
+    assert d.alpha == 1.0
+    with pytest.raises(ValueError, match="confirm_events must be an integer >= 0, got -1"):
+        SafetySettings(confirm_events=-1)
+
+
+def test_controller_confirm_events_holds_the_first_move_without_correction():
+    # safety_confirm_events = 2 (the default) in the controller: no correction before stop(+X) (the
+    # first move's model has seen one move), so the run is the feed-forward's up to
+    # there; after it the correction acts.  Family plant 97 under floor vibration, where
+    # the defaults correct during the first move (its travel at constant speed)
+    import dataclasses
+
+    from plant_models.family import draw_family_plant
+    from scenarios import disturbance as D
+    from scenarios.closed_loop import run_closed_loop
+
+    pp = dataclasses.replace(draw_family_plant(97).plant_parameters(seed=0), seed=0)
+    prog = D.program()
+    n = len(prog.u_ref)
+    dist = {"base_acceleration": D.floor_vibration(n, prog.sample_period, 0),
+            "probe_force": D.probe_touches(prog)}
+    runs = {name: run_closed_loop(pp, SupervisoryAdaptiveController(ControllerParameters(**kw)),
+                                  prog, record=("u_c",), disturbance=dist)
+            for name, kw in (("confirm", {"safety_confirm_events": 2}),
+                             ("ff", {"enable_control": False}),
+                             ("first", {"safety_confirm_events": 0}))}
+    k_stop = prog.events["stop(+X)"]
+    uc = runs["confirm"]["u_c"]
+    assert np.all(uc[:k_stop] == 0.0)
+    assert np.array_equal(runs["confirm"]["u"][:k_stop], runs["ff"]["u"][:k_stop])
+    # the former rule (the first move's model) acts during the first move already
+    assert np.abs(runs["first"]["u_c"][:k_stop]).max() > 0.0
+    # after the second event the model may act: the mid arm, standard program, corrects
+    # in the rest after stop(+X)
+    from scenarios.motion import MotionProgram
+    from plant_models import CMMPlant, PlantParameters
+
+    prog = MotionProgram.standard()
+    c = SupervisoryAdaptiveController(ControllerParameters(safety_confirm_events=2))
+    plant = CMMPlant(PlantParameters(arm_extension=0.5, seed=0))
+    out = plant.outputs()
+    uc = []
+    for k in range(prog.events["start(-X)"]):
+        o = c.step(out[0], float(prog.u_ref[k]), int(prog.direction[k]))
+        out = plant.step(o["u"], prog.sample_period)
+        uc.append(o["u_c"])
+    uc = np.abs(np.array(uc))
+    assert uc[:prog.events["stop(+X)"]].max() == 0.0 and uc[prog.events["stop(+X)"]:].max() > 0.0
+
+
 def test_controller_first_reversal_starts_without_authority():
     # the controller: on the first -X move the authority earned on +X is dropped
     from scenarios.motion import MotionProgram
@@ -259,6 +339,8 @@ def test_settings_validation():
         SafetySettings(rise_samples=0)
     with pytest.raises(ValueError, match="safety_growth must be > 1, got 1.0"):
         ControllerParameters(safety_growth=1.0)
+    with pytest.raises(ValueError, match="safety_confirm_events"):
+        ControllerParameters(safety_confirm_events=-1)
 
 
 def test_authority_cap():
