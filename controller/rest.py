@@ -198,8 +198,6 @@ class RestControl(Part):
         error of the input gain at the mode, and the energy ratio of the
         model's response to an impulse at its input, loop over open (inf
         without a model).
-    moves : int
-        Move events so far (the correction needs ``REST_MOVES`` of them).
     active : bool
         The correction is on (its authority rising or at ``REST_AUTHORITY``).
     alpha : float
@@ -216,7 +214,7 @@ class RestControl(Part):
     """
 
     FIELDS = ("yr", "ur", "wr", "pos_y", "pos_u", "zb", "vb", "kind", "pending", "R_ar", "R_zz", "R_zv", "R_vv",
-              "count", "count_b", "a", "b", "ratio", "spread", "impulse", "s2", "c", "pause", "moves", "active", "alpha",
+              "count", "count_b", "a", "b", "ratio", "spread", "impulse", "s2", "c", "pause", "active", "alpha",
               "lockout", "failed", "p_act", "active_samples", "limit_run")
 
     def __init__(self, p: ControllerParameters) -> None:
@@ -248,7 +246,6 @@ class RestControl(Part):
         self.s2 = 0.0
         self.c = 0.0
         self.pause = 0
-        self.moves = 0
         self.active = False
         self.alpha = 0.0
         self.lockout = 0
@@ -429,7 +426,7 @@ class RestControl(Part):
 
     # ----------------------------------------------------------- control
     def control(self, yc: float, since_event: int, event: bool, u_s: float,
-                stuck: bool) -> float | None:
+                stuck: bool, moves: int = 0) -> float | None:
         """The correction of this sample, or None when the rest law is not in control.
 
         Parameters
@@ -444,6 +441,8 @@ class RestControl(Part):
             Reference after eq. (15) (V).
         stuck : bool
             The measurement is stuck or held.
+        moves : int
+            Move events since the cold start (the correction needs ``REST_MOVES``).
 
         Returns
         -------
@@ -462,10 +461,9 @@ class RestControl(Part):
             return None
         late = since_event - p.estimation_window
         if event:
-            self.moves += 1
             self._stop()
         elif (not self.active and self.alpha == 0.0 and late >= 0 and late % REST_RENEW == 0
-              and not self.lockout and not self.failed and self.moves >= REST_MOVES
+              and not self.lockout and not self.failed and moves >= REST_MOVES
               and self.renew() and self.ratio < p.rest_gate and self.spread < REST_SPREAD
               and self.impulse < REST_IMPULSE):
             self.active = True

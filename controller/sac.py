@@ -105,7 +105,8 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 7: the safety part counts the samples left without authority after a creep at zero authority (disturbed)
 # 8: the order rule's excitation gate (OrderSupervisor: energy, excited_run)
 # 9: the rest control (RestControl, with rest_control only)
-# 10: the safety part counts the move events since the cold start (events_seen)
+# 10: the move events since the cold start counted once (MoveEvents.count), for the safety
+#     part's confirm_events and the rest control's first use (RestControl.moves removed)
 _STATE_VERSION = "SupervisoryAdaptiveController-state-10"
 
 
@@ -264,8 +265,6 @@ class SupervisoryAdaptiveController:
                 if p.direction_memory:
                     self.order.new_direction()
             model.renew(self.order.accepted, first, est.estimating, since == 0)
-        if event:
-            self.safety.move_event()
         if est.estimating and model.since_renewal == 0:
             self.safety.model_renewed()
         kf = model.kf
@@ -296,7 +295,7 @@ class SupervisoryAdaptiveController:
         rest = self.rest
         if rest is not None:
             # constant command: the rest law, where its model predicts a gain, replaces it
-            u_rest = rest.control(yc, since, event, u_s, stuck)
+            u_rest = rest.control(yc, since, event, u_s, stuck, self.events.count)
             if u_rest is not None:
                 u = min(max(u_s + u_rest, p.u_min), p.u_max)
         u_c = u - u_s
@@ -309,7 +308,7 @@ class SupervisoryAdaptiveController:
             # does the correction hurt? (the authority of the next sample; a trip
             # re-identifies and runs the transient mode)
             safety.update(yc, yc - tr.pred[0], u_law, u_s, at_limit,
-                          tr.mode == 1 and model.ok, change.res_var)
+                          tr.mode == 1 and model.ok, change.res_var, self.events.count)
             if safety.hurt:
                 tr.enter()
         tr.update(stuck, model, yc, y2)

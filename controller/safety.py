@@ -204,7 +204,7 @@ class SafetySupervisor(Part):
 
     FIELDS = ("alpha", "tripped", "trips", "renewed", "ey", "qe", "qy", "pos", "block",
               "passive", "limit_count", "us_prev", "hurt", "ceiling", "since_trip", "_ey_lag",
-              "hold", "disturbed", "events_seen")
+              "hold", "disturbed")
 
     def __init__(self, settings: SafetySettings) -> None:
         self.s = settings
@@ -226,7 +226,6 @@ class SafetySupervisor(Part):
         self.since_trip = 10 ** 9
         self.hold = False         # the energy grows in a passive phase: no rise
         self.disturbed = 0        # samples left without authority: a disturbance was seen
-        self.events_seen = 0      # move events since the cold start
 
     def model_renewed(self) -> None:
         """Tell the supervisor that a newly estimated model is in use."""
@@ -244,10 +243,6 @@ class SafetySupervisor(Part):
             self.tripped = True
             self.renewed = False
 
-    def move_event(self) -> None:
-        """A move starts or stops (counted towards ``confirm_events``)."""
-        self.events_seen += 1
-
     def _creep(self, floor: float) -> tuple[float, float]:
         """The creep statistic of the newest blocks: ``(G_L, max_j P_j / (P_{j+1} + 2b))``.
 
@@ -260,7 +255,7 @@ class SafetySupervisor(Part):
         return pairs[0] / (pairs[_LONG] + 2.0 * floor), max(pr)
 
     def update(self, yc: float, e2: float, u_c: float, u_s: float, at_limit: bool,
-               adaptive: bool, noise_var: float) -> float:
+               adaptive: bool, noise_var: float, moves: int = 0) -> float:
         """One sample; returns the authority for the next sample's correction.
 
         Parameters
@@ -281,6 +276,9 @@ class SafetySupervisor(Part):
             passed the stability check.
         noise_var : float
             Noise variance estimate ``sigma^2`` (V^2; 0 if unknown).
+        moves : int
+            Move events since the cold start (a model qualifies only from
+            ``confirm_events`` on).
 
         Returns
         -------
@@ -358,7 +356,7 @@ class SafetySupervisor(Part):
             self.trips += 1
             self.since_trip = 0
         if self.tripped:
-            if (self.renewed and adaptive and self.events_seen >= s.confirm_events
+            if (self.renewed and adaptive and moves >= s.confirm_events
                     and self.qy > _QUALIFY_FLOOR * max(noise_var, 0.0)
                     and self.qe < s.qualify_ratio * self.qy):
                 self.tripped = False

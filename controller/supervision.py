@@ -137,18 +137,21 @@ class MoveEvents(Part):
     ----------
     since : int
         Samples since the last move event (0 on the event's sample).
+    count : int
+        Move events since the cold start (the event's sample included).
     direction, u_ref : int, float
         The previous sample's inputs.
     reversals : DirectionChange
     """
 
-    FIELDS = ("direction", "u_ref", "since")
+    FIELDS = ("direction", "u_ref", "since", "count")
     BLOCKS = ("reversals",)
 
     def __init__(self) -> None:
         self.direction = 0
         self.u_ref = 0.0
         self.since = 10 ** 9
+        self.count = 0
         self.reversals = DirectionChange()
 
     def update(self, u_ref: float, direction: int) -> tuple[bool, bool]:
@@ -156,6 +159,7 @@ class MoveEvents(Part):
         event = direction != self.direction or u_ref != self.u_ref
         reversal = self.reversals.update(direction)
         self.since = 0 if event else self.since + 1
+        self.count += event
         self.direction = direction
         self.u_ref = u_ref
         return event, reversal

@@ -184,3 +184,24 @@ def test_validation_and_non_finite_rejection():
     with pytest.raises(ValueError, match="pivots"):
         mon.update([1.0, math.inf])
     assert mon.get_state() == IdentifiabilityMonitor().get_state()
+
+
+def test_move_events_count_every_start_and_stop():
+    # the standard program: start and stop of +X and of -X per cycle, two cycles;
+    # count is the number of steps of u_ref or direction seen so far
+    from controller.supervision import MoveEvents
+    from scenarios.closed_loop import repeat_program
+    from scenarios.motion import MotionProgram
+
+    base = MotionProgram.standard()
+    prog, _ = repeat_program(base, 2)
+    ev = MoveEvents()
+    counts, flags = [], []
+    for u, d in zip(prog.u_ref, prog.direction):
+        event, _ = ev.update(float(u), int(d))
+        counts.append(ev.count)
+        flags.append(event)
+    assert counts[-1] == 2 * len(base.events) == 8
+    assert counts == list(np.cumsum(flags))
+    k = base.events["stop(+X)"]
+    assert counts[k - 1] == 1 and counts[k] == 2

@@ -177,26 +177,23 @@ def test_new_direction_drops_the_authority_without_a_trip():
 def test_a_model_waits_for_confirm_events_then_qualifies():
     # confirm_events = 2: the model of the first move does not take authority, however
     # well it predicts; from the second move event on it does; a new direction later
-    # does not restart the count (its model is earned as before)
+    # is earned as before (the count runs from the cold start)
     s = SafetySupervisor(SafetySettings(rise_samples=50, confirm_events=2))
     s.model_renewed()
-    s.move_event()
 
-    def drive(n):
+    def drive(n, moves):
         for t in range(n):
             y = 0.1 * math.sin(W * t)
-            s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE)
-    drive(300)
+            s.update(y, 0.01 * y, 0.0, 0.0, False, True, NOISE, moves)
+    drive(300, 1)
     assert s.alpha == 0.0 and s.tripped
-    s.move_event()
-    drive(100)
+    drive(100, 2)
     assert s.alpha == 1.0 and not s.tripped
     s.new_direction()
-    s.move_event()
-    drive(10)
+    drive(10, 3)
     assert s.alpha == 0.0 and s.tripped
     s.model_renewed()
-    drive(100)
+    drive(100, 3)
     assert s.alpha == 1.0
     # the default (0) is the former rule: a model qualifies without any event counted
     d = SafetySupervisor(SafetySettings(rise_samples=50))
