@@ -107,7 +107,9 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 # 9: the rest control (RestControl, with rest_control only)
 # 10: the move events since the cold start counted once (MoveEvents.count), for the safety
 #     part's confirm_events and the rest control's first use (RestControl.moves removed)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-10"
+# 11: the bias step refined after its detection (MeanStepDetector: stepped, reported,
+#     refinement; MeasurementMean: since_step)
+_STATE_VERSION = "SupervisoryAdaptiveController-state-11"
 
 
 class SupervisoryAdaptiveController:
@@ -217,6 +219,12 @@ class SupervisoryAdaptiveController:
             m = self.mean.correct(jump, since)
             if p.supervise_mean:
                 hist.shift_y(jump)
+        elif self.mean_step.refinement and not stuck:
+            # the step's size refined on the quiet samples since it
+            refined = self.mean_step.refinement
+            m = self.mean.refine(refined)
+            if p.supervise_mean:
+                hist.shift_y(refined)
         yc = self.mean.centre(y, m)
         hist.push_y(yc)
 

@@ -182,7 +182,7 @@ class MeasurementMean(Part):
         The ``noise_mean`` output (V; 0 without ``supervise_mean``).
     """
 
-    FIELDS = ("offset", "value")
+    FIELDS = ("offset", "value", "since_step")
     BLOCKS = ("estimate",)
 
     def __init__(self, p: ControllerParameters) -> None:
@@ -191,23 +191,38 @@ class MeasurementMean(Part):
         self.supervise = p.supervise_mean
         self.offset = 0.0
         self.value = 0.0
+        self.since_step = 0       # samples in the mean since the last step took effect
 
     def update(self, y: float, stuck: bool) -> float:
         """``M(t)`` (V) after ``y`` (V); a stuck measurement is kept out of it."""
         off = self.offset
+        if stuck:
+            return off + self.estimate.value
+        self.since_step += 1
         # (11) M(t) = M(t-1) + (y(t) - M(t-1)) / t
-        return off + (self.estimate.value if stuck else self.estimate.update(y - off))
+        return off + self.estimate.update(y - off)
+
+    def _take(self, step: float, samples: int) -> float:
+        """The offset takes ``step`` (V); the last ``samples`` samples of the mean, which
+        entered it with the step, are corrected by it.  Returns the new ``M(t)`` (V)."""
+        self.offset += step
+        st = self.estimate.get_state()
+        k = max(int(st["k"]), 1)
+        st["mean"] = st["mean"] - step * min(samples, k) / k
+        self.estimate.set_state(st)
+        return self.offset + st["mean"]
 
     def correct(self, step: float, since_event: int) -> float:
         """A detected step (V) of the mean: the offset takes it; the ``since_event``
         samples since the last move event, which entered the mean with it, are
         corrected by the same amount.  Returns the new ``M(t)`` (V)."""
-        self.offset += step
-        st = self.estimate.get_state()
-        k = max(int(st["k"]), 1)
-        st["mean"] = st["mean"] - step * min(since_event, k) / k
-        self.estimate.set_state(st)
-        return self.offset + st["mean"]
+        self.since_step = since_event
+        return self._take(step, since_event)
+
+    def refine(self, change: float) -> float:
+        """The size of the last step, refined by ``change`` (V): the offset and every
+        sample of the mean since the step follow.  Returns the new ``M(t)`` (V)."""
+        return self._take(change, self.since_step)
 
     def centre(self, y: float, m: float) -> float:
         """``y_c`` (V): ``y - M`` with ``supervise_mean``, else ``y``; sets :attr:`value`."""
@@ -232,6 +247,14 @@ class MeanStepDetector(Part):
     vibration has a large spread, a bias step none).
     ``mean_step_threshold = 0`` turns it off.
 
+    The step is first estimated on one window (``m_W - level``); a single
+    window of a vibrating measurement is off by up to about a millivolt,
+    which the cumulative mean would take many seconds to absorb.  After a
+    step the new level is the mean of every quiet sample since it, and
+    each full window thereafter the change of that level since the last
+    report is returned as :attr:`refinement` (V; 0 otherwise): the
+    measurement mean takes it (:meth:`MeasurementMean.refine`).
+
     Attributes
     ----------
     buf : list of float
@@ -244,9 +267,16 @@ class MeanStepDetector(Part):
         Quiet level (V).
     count : int
         Samples in the quiet level (0: no level yet).
+    stepped : bool
+        A step was detected: the level's changes are reported.
+    reported : float
+        The level when last reported (V).
+    refinement : float
+        This sample's refinement of the last step (V; 0 if none).
     """
 
-    FIELDS = ("buf", "pos", "run", "total", "squares", "level", "count")
+    FIELDS = ("buf", "pos", "run", "total", "squares", "level", "count", "stepped", "reported",
+              "refinement")
 
     def __init__(self, p: ControllerParameters) -> None:
         self.threshold = p.mean_step_threshold
@@ -261,9 +291,16 @@ class MeanStepDetector(Part):
         self.squares = 0.0
         self.level = 0.0
         self.count = 0
+        self.stepped = False
+        self.reported = 0.0
+        self.refinement = 0.0
 
     def update(self, y: float, event: bool, since_event: int, first: bool) -> float:
-        """One measurement ``y`` (V); returns the detected step ``m_W - level`` (V), 0 if none."""
+        """One measurement ``y`` (V); returns the detected step ``m_W - level`` (V), 0 if none.
+
+        :attr:`refinement` is set too (see the class docstring).
+        """
+        self.refinement = 0.0
         if not self.enabled:
             return 0.0
         if event or since_event < self.quiet or first:
@@ -296,10 +333,15 @@ class MeanStepDetector(Part):
             step = mw - self.level
             self.level, self.count = mw, W
             self.run = 0
+            self.stepped, self.reported = True, mw
             return step
         # quiet level: mean over the quiet windows since the last restart
         self.count += 1
         self.level += (y - self.level) / self.count
+        if self.stepped and self.run % W == 0:
+            # the step's size on every quiet sample since it, once a window
+            self.refinement = self.level - self.reported
+            self.reported = self.level
         return 0.0
 
 

@@ -571,8 +571,13 @@ def test_mean_step_detector_follows_a_bias_step():
     # reaction is documented as an abrupt change with the transient mode
     off = np.array([r["mean_offset"] for r in rows])
     det = np.flatnonzero(np.diff(off)) + 1
-    assert len(det) == 1 and ke + p.mean_step_quiet <= det[0] < k_det
-    assert abs(off[-1] - step) < 0.05 * step
+    assert ke + p.mean_step_quiet <= det[0] < k_det
+    # then only refinements, once per full quiet window, each a small part of the step,
+    # which bring the offset closer to the injected step than the one-window estimate
+    assert len(det) >= 2 and np.all(np.abs(np.diff(off)[det[1:] - 1]) < 0.02 * step)
+    assert np.all(np.diff(det[1:]) >= p.mean_step_window)
+    first_error = abs(off[det[0]] - step)
+    assert abs(off[-1] - step) < 0.5 * first_error and abs(off[-1] - step) < 0.01 * step
     r = rows[det[0]]
     assert r["abrupt_change"] and r["mode"] == 0 and not r["estimating"]
     # the switch: the cumulative mean alone still lacks most of the step at the end
