@@ -417,9 +417,11 @@ class Estimator(Part):
         Snapshot of the estimator while estimation is stopped.
     pre_event : dict or None
         Snapshot at the last move event (before that move's estimation window).
+    last_fed : int
+        Index of the last sample the identifier took (-1: none yet).
     """
 
-    FIELDS = ("estimating", "stale", "saved", "pre_event")
+    FIELDS = ("estimating", "stale", "saved", "pre_event", "last_fed")
     BLOCKS = ("ident",)
 
     def __init__(self, p: ControllerParameters, history: DataHistory,
@@ -434,6 +436,7 @@ class Estimator(Part):
         self.stale = False
         self.saved: dict[str, Any] | None = None
         self.pre_event: dict[str, Any] | None = None
+        self.last_fed = -1        # index of the last sample the identifier took
 
     def snapshot(self) -> dict[str, Any]:
         """The estimator now (identifier and order rule), data history excluded."""
@@ -509,6 +512,7 @@ class Estimator(Part):
         """
         if self.estimating:
             self.ident.update(yc, w)
+            self.last_fed = self._history.t
             return True
         if probe:
             if self.stale:

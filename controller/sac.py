@@ -109,7 +109,9 @@ ARRAY_OUTPUTS: tuple[str, ...] = ("a", "b", "loss")
 #     part's confirm_events and the rest control's first use (RestControl.moves removed)
 # 11: the bias step refined after its detection (MeanStepDetector: stepped, reported,
 #     refinement; MeasurementMean: since_step)
-_STATE_VERSION = "SupervisoryAdaptiveController-state-11"
+# 12: the onset of a bias step (MeanStepDetector.onset_age) and the last sample the
+#     identifier took (Estimator.last_fed)
+_STATE_VERSION = "SupervisoryAdaptiveController-state-12"
 
 
 class SupervisoryAdaptiveController:
@@ -216,7 +218,10 @@ class SupervisoryAdaptiveController:
         m = self.mean.update(y, stuck)
         jump = 0.0 if stuck else self.mean_step.update(y, event, since, first)
         if jump:
-            m = self.mean.correct(jump, since)
+            # the samples since the step's onset (since the event if it lies before the
+            # quiet run) entered the mean with it
+            age = self.mean_step.onset_age
+            m = self.mean.correct(jump, age if age else since)
             if p.supervise_mean:
                 hist.shift_y(jump)
         elif self.mean_step.refinement and not stuck:
@@ -252,7 +257,8 @@ class SupervisoryAdaptiveController:
             abrupt = True
 
         # 4c. model in use
-        if jump and est.pre_event is not None:
+        if jump and est.pre_event is not None and (
+                not self.mean_step.onset_age or est.last_fed > hist.t - self.mean_step.onset_age):
             # this move's estimation data were off by the step: the estimator of before it
             model.use_estimate(est.back_to_pre_event())
             tr.enter()

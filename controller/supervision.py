@@ -30,6 +30,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from controller.change import Cusum, DirectionChange, ReferenceSmoother, VarianceChangeDetector
 from controller.estimation import Estimator
 from controller.model import ModelInUse
@@ -233,6 +235,10 @@ class MeasurementMean(Part):
         return y
 
 
+#: Samples after a located onset left out of the step's first size estimate.
+_ONSET_GUARD = 4
+
+
 class MeanStepDetector(Part):
     """Step detector of the measurement mean (a step of the sensor bias).
 
@@ -273,10 +279,14 @@ class MeanStepDetector(Part):
         The level when last reported (V).
     refinement : float
         This sample's refinement of the last step (V; 0 if none).
+    onset_age : int
+        With a detected step: the samples from its onset to now, this one
+        included; 0 when the onset lies before the quiet run (in the move
+        event's transient: since the event).
     """
 
     FIELDS = ("buf", "pos", "run", "total", "squares", "level", "count", "stepped", "reported",
-              "refinement")
+              "refinement", "onset_age")
 
     def __init__(self, p: ControllerParameters) -> None:
         self.threshold = p.mean_step_threshold
@@ -294,6 +304,31 @@ class MeanStepDetector(Part):
         self.stepped = False
         self.reported = 0.0
         self.refinement = 0.0
+        self.onset_age = 0
+
+    def _onset(self, buf: list[float], oldest: int) -> tuple[float, int]:
+        """The step in the window and its age: ``(mean since the onset - level, samples)``.
+
+        The onset is the change point ``j`` of the window's samples ``x_i = y_i -
+        level`` (oldest first) that maximises ``(sum_{i >= j} x_i)^2 / (W - j)``
+        (least squares for a step from the level); it counts only if the samples
+        before it are closer to the level than to the new mean, else the whole
+        window is off (age ``W``).
+        """
+        W = self.window
+        x = np.array([buf[(oldest + i) % W] for i in range(W)]) - self.level
+        tail = np.cumsum(x[::-1])[::-1]              # sum_{i >= j} x_i
+        count = W - np.arange(W)
+        j = int(np.argmax(tail * tail / count))
+        step = tail[j] / count[j]
+        if j == 0 or abs(np.mean(x[:j])) >= 0.5 * abs(step):
+            return float(tail[0] / W), W
+        # the size from _ONSET_GUARD samples after the onset on: a change point a few
+        # samples off would otherwise mix samples of the old level into it
+        g = j + _ONSET_GUARD
+        if W - g >= _ONSET_GUARD:
+            step = tail[g] / count[g]
+        return float(step), int(W - j)
 
     def update(self, y: float, event: bool, since_event: int, first: bool) -> float:
         """One measurement ``y`` (V); returns the detected step ``m_W - level`` (V), 0 if none.
@@ -329,15 +364,25 @@ class MeanStepDetector(Part):
             return 0.0
         d = abs(mw - self.level)
         var_w = max(self.squares / W - mw * mw, 0.0)
-        if d > self.threshold and d * d * W > self.z ** 2 * var_w:
-            step = mw - self.level
-            self.level, self.count = mw, W
+        # a two-sample z test: the window's mean against the level's, whose standard error
+        # counts too (after a step the level rests on the few samples since its onset)
+        if d > self.threshold and d * d > self.z ** 2 * var_w * (1.0 / W + 1.0 / self.count):
+            step, age = self._onset(buf, self.pos)
+            if age == W and self.run == W:
+                age = 0          # the whole first window is off: the onset is before it
+            self.onset_age = age
+            self.level, self.count = self.level + step, max(age, 1) if age else W
             self.run = 0
-            self.stepped, self.reported = True, mw
+            self.stepped, self.reported = True, self.level
             return step
-        # quiet level: mean over the quiet windows since the last restart
-        self.count += 1
-        self.level += (y - self.level) / self.count
+        # quiet level: mean over the quiet samples since the last restart (the first full
+        # window of a quiet run joins it at once, each later sample as it comes)
+        if self.run == W:
+            self.count += W
+            self.level += W * (mw - self.level) / self.count
+        else:
+            self.count += 1
+            self.level += (y - self.level) / self.count
         if self.stepped and self.run % W == 0:
             # the step's size on every quiet sample since it, once a window
             self.refinement = self.level - self.reported

@@ -587,6 +587,43 @@ def test_mean_step_detector_follows_a_bias_step():
     assert abs(ideal[-1] - m[-1]) < 0.05 * step
 
 
+@pytest.mark.parametrize("delay", [240, 310])
+def test_bias_step_at_rest_is_located_and_keeps_the_clean_estimate(delay):
+    """A step at rest: one detection, the onset found to a few samples, the mean right.
+
+    ``delay`` samples after stop(+X): 240 lies inside the first quiet window (and the
+    estimation window, 300 samples, is still open: the estimator returns to the one
+    of before the event), 310 after the estimation window (the estimate is kept).
+    """
+    p = PRESETS["default"]
+    prog = _program(2)
+    k0, step = int(prog.events["stop(+X)"]) + delay, 0.05
+    rows, fed, _ = _bias_run(p, k0, step)
+    off = np.array([r["mean_offset"] for r in rows])
+    det = np.flatnonzero(np.abs(np.diff(off)) > 0.5 * step) + 1
+    assert len(det) == 1
+    d0 = det[0]
+    # the reference: eq. (11) on the data without the step, plus the step from k0 on
+    k = np.arange(1, len(fed) + 1)
+    clean = fed - np.where(k - 1 >= k0, step, 0.0)
+    ideal = np.cumsum(clean) / k + np.where(k - 1 >= k0, step, 0.0)
+    m = np.array([r["noise_mean"] for r in rows])
+    assert np.all(np.abs(m[d0:] - ideal[d0:]) < 0.02 * step)
+    # the onset, counted back from the detection
+    sac = SupervisoryAdaptiveController(p)
+    plant = CMMPlant(PlantParameters(arm_extension=ARM["extended"], seed=0))
+    out = plant.outputs()
+    for j in range(d0 + 1):
+        o = sac.step(out.y + (step if j >= k0 else 0.0), float(prog.u_ref[j]),
+                     int(prog.direction[j]))
+        out = plant.step(o["u"], H)
+    assert abs((d0 - sac.mean_step.onset_age + 1) - k0) <= 5
+    # the model in use: back to the pre-event estimate only if the step reached data
+    # that the identifier took
+    kept = np.array_equal(rows[d0]["a"], rows[d0 - 1]["a"])
+    assert kept == (k0 > int(prog.events["stop(+X)"]) + p.estimation_window)
+
+
 def test_mean_step_detector_inert_without_a_step():
     """Fault-free: the run with the detector on is bit-identical to the run with it off."""
     p = PRESETS["default"]
