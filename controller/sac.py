@@ -217,10 +217,10 @@ class SupervisoryAdaptiveController:
         # 1. measurement mean (11), restarted on a step of the sensor bias; y_c = y - M
         m = self.mean.update(y, stuck)
         jump = 0.0 if stuck else self.mean_step.update(y, event, since, first)
+        # the samples since the step's onset (0: it lies before the quiet run, in the
+        # move event's transient: since the event) entered the mean with it
+        age = self.mean_step.onset_age if jump else 0
         if jump:
-            # the samples since the step's onset (since the event if it lies before the
-            # quiet run) entered the mean with it
-            age = self.mean_step.onset_age
             m = self.mean.correct(jump, age if age else since)
             if p.supervise_mean:
                 hist.shift_y(jump)
@@ -257,9 +257,9 @@ class SupervisoryAdaptiveController:
             abrupt = True
 
         # 4c. model in use
-        if jump and est.pre_event is not None and (
-                not self.mean_step.onset_age or est.last_fed > hist.t - self.mean_step.onset_age):
-            # this move's estimation data were off by the step: the estimator of before it
+        if jump and est.pre_event is not None and (not age or est.last_fed > hist.t - age):
+            # this move's estimation data were off by the step (the identifier took samples
+            # after its onset): the estimator of before the move
             model.use_estimate(est.back_to_pre_event())
             tr.enter()
         elif entry is not None:

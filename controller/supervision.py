@@ -214,12 +214,13 @@ class MeasurementMean(Part):
         self.estimate.set_state(st)
         return self.offset + st["mean"]
 
-    def correct(self, step: float, since_event: int) -> float:
-        """A detected step (V) of the mean: the offset takes it; the ``since_event``
-        samples since the last move event, which entered the mean with it, are
-        corrected by the same amount.  Returns the new ``M(t)`` (V)."""
-        self.since_step = since_event
-        return self._take(step, since_event)
+    def correct(self, step: float, samples: int) -> float:
+        """A detected step (V) of the mean: the offset takes it; the last ``samples``
+        samples (since its onset, or since the last move event when the onset lies
+        before the quiet run), which entered the mean with it, are corrected by the
+        same amount.  Returns the new ``M(t)`` (V)."""
+        self.since_step = samples
+        return self._take(step, samples)
 
     def refine(self, change: float) -> float:
         """The size of the last step, refined by ``change`` (V): the offset and every
@@ -253,13 +254,20 @@ class MeanStepDetector(Part):
     vibration has a large spread, a bias step none).
     ``mean_step_threshold = 0`` turns it off.
 
-    The step is first estimated on one window (``m_W - level``); a single
-    window of a vibrating measurement is off by up to about a millivolt,
-    which the cumulative mean would take many seconds to absorb.  After a
-    step the new level is the mean of every quiet sample since it, and
-    each full window thereafter the change of that level since the last
-    report is returned as :attr:`refinement` (V; 0 otherwise): the
-    measurement mean takes it (:meth:`MeasurementMean.refine`).
+    At a detection the step's onset is located in the window (the
+    least-squares change point against the level, :meth:`_onset`): a step
+    inside a quiet run is sized on the samples after its onset, and its age
+    (:attr:`onset_age`) tells which samples carried it; when the whole first
+    window of a quiet run is off, the onset lies before the run (in the move
+    event's transient) and the step is ``m_W - level``.  A first size is
+    off by up to about a millivolt on a vibrating measurement, which the
+    cumulative mean would take many seconds to absorb: after a step the new
+    level is the mean of every quiet sample since it, and each full window
+    thereafter the change of that level since the last report is returned
+    as :attr:`refinement` (V; 0 otherwise), which the measurement mean takes
+    (:meth:`MeasurementMean.refine`).  A window's mean is compared with the
+    level by a two-sample z test (the level's own standard error counts:
+    after a step it rests on few samples).
 
     Attributes
     ----------
@@ -331,7 +339,7 @@ class MeanStepDetector(Part):
         return float(step), int(W - j)
 
     def update(self, y: float, event: bool, since_event: int, first: bool) -> float:
-        """One measurement ``y`` (V); returns the detected step ``m_W - level`` (V), 0 if none.
+        """One measurement ``y`` (V); returns the detected step (V), 0 if none.
 
         :attr:`refinement` is set too (see the class docstring).
         """
