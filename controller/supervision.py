@@ -379,7 +379,7 @@ class MeanStepDetector(Part):
             if age == W and self.run == W:
                 age = 0          # the whole first window is off: the onset is before it
             self.onset_age = age
-            self.level, self.count = self.level + step, max(age, 1) if age else W
+            self.level, self.count = self.level + step, age or W
             self.run = 0
             self.stepped, self.reported = True, self.level
             return step
